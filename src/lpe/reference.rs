@@ -1,0 +1,1 @@
+//! Reference matcher: placeholder, being written.
