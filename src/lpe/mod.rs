@@ -11,5 +11,10 @@
 //! - [`reference`]: a backtracking matcher on the AST that shares no code with the DFAs.
 
 pub mod ast;
+pub mod compile;
 pub mod parse;
 pub mod reference;
+pub mod set;
+
+pub use ast::{Dialect, PathExpr};
+pub use set::{CompileError, CompileOptions, Compiled, Cursor, Explanation, LpeSet, LpeSpec};

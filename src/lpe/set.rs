@@ -1,0 +1,1037 @@
+//! Many expressions compiled at once: multi-pattern dense DFAs over one log's alphabet.
+//!
+//! Each expression's boolean tree has plain path regexes at its leaves. The leaves of all
+//! expressions are deduplicated and compiled together into as few dense DFAs as the size
+//! limits allow (`MatchKind::All`, anchored at the start, `$` at the end of each pattern),
+//! so one walk over an event string yields every leaf that matches; the boolean operations
+//! then combine leaf bits exactly. When a group of leaves exceeds the size limit it is split
+//! in halves and retried; a single leaf over the (larger) single-expression limit is an error
+//! naming its expression.
+//!
+//! Light select is applied last: a path ending in `L` counts only if its light is in the
+//! expression's light set; paths ending in `O` or `B` are never filtered.
+//!
+//! Worst cases: patterns like `C.*'i'.*L` for many different labels `i` determinise to
+//! exponentially many states when combined; they fall back to one DFA each.
+
+use std::collections::HashMap;
+use std::fmt::Write as _;
+
+use regex_automata::dfa::{Automaton, StartKind, dense};
+use regex_automata::nfa::thompson;
+use regex_automata::util::primitives::StateID;
+use regex_automata::util::start;
+use regex_automata::{Anchored, MatchKind};
+use regex_syntax::hir::Hir;
+
+use crate::diag::Warning;
+use crate::event::{Alphabet, Event, EventType, LabelKind, Scatter, is_valid_kind, write_label};
+use crate::lpe::ast::{
+    EventPat, EventTerm, LabelClause, LabelNs, LabelRef, LabelSpelling, PathExpr, Regex,
+    ScatterSet, Span, TypeSet,
+};
+use crate::lpe::compile::{
+    Encoding, LowerError, Lowerer, MAX_EVENT_BYTES, nearest_labels, universe_regex,
+};
+
+/// One expression to compile.
+#[derive(Debug, Clone)]
+pub struct LpeSpec {
+    /// The layer name (used in errors and outputs).
+    pub name: String,
+    pub expr: PathExpr,
+    /// Light select: `None` or an empty list means every light.
+    pub lights: Option<Vec<String>>,
+}
+
+/// Size limits for compilation.
+#[derive(Debug, Clone)]
+pub struct CompileOptions {
+    /// Limit for a DFA holding several expressions' patterns; over it the group is split.
+    /// Default: 8 MiB.
+    pub group_size_limit: usize,
+    /// Limit for a DFA holding one pattern; over it compilation fails. Default: 256 MiB.
+    pub single_size_limit: usize,
+    /// Limit on the Thompson NFA built from one group (huge repetitions). Default: 64 MiB.
+    pub nfa_size_limit: usize,
+}
+
+impl Default for CompileOptions {
+    fn default() -> Self {
+        CompileOptions {
+            group_size_limit: 8 << 20,
+            single_size_limit: 256 << 20,
+            nfa_size_limit: 64 << 20,
+        }
+    }
+}
+
+/// Why a set of expressions could not be compiled.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum CompileError {
+    #[error(
+        "expression `{name}` is too large to compile: {detail} (limit {limit} bytes); \
+         reduce repetition counts or the number of distinct labels it names after `.*`"
+    )]
+    TooLarge {
+        name: String,
+        limit: usize,
+        detail: String,
+    },
+    #[error(
+        "expression `{name}`: the label constraints on one event expand to more than 4096 \
+         alternatives; split the expression"
+    )]
+    TooComplex { name: String },
+    #[error("expression `{name}` could not be compiled: {detail}")]
+    Build { name: String, detail: String },
+}
+
+/// A compiled set and the warnings compilation raised (unknown labels, ambiguous `m`
+/// prefixes, unknown light names).
+#[derive(Debug)]
+pub struct Compiled {
+    pub set: LpeSet,
+    pub warnings: Vec<Warning>,
+}
+
+/// A boolean combination of leaf patterns.
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum Tree {
+    Leaf(usize),
+    Or(Vec<Tree>),
+    And(Vec<Tree>),
+    Not(Box<Tree>),
+}
+
+impl Tree {
+    fn eval(&self, leaf: &dyn Fn(usize) -> bool) -> bool {
+        match self {
+            Tree::Leaf(i) => leaf(*i),
+            Tree::Or(xs) => xs.iter().any(|x| x.eval(leaf)),
+            Tree::And(xs) => xs.iter().all(|x| x.eval(leaf)),
+            Tree::Not(x) => !x.eval(leaf),
+        }
+    }
+
+    fn leaves(&self, out: &mut Vec<usize>) {
+        match self {
+            Tree::Leaf(i) => {
+                if !out.contains(i) {
+                    out.push(*i)
+                }
+            }
+            Tree::Or(xs) | Tree::And(xs) => xs.iter().for_each(|x| x.leaves(out)),
+            Tree::Not(x) => x.leaves(out),
+        }
+    }
+
+    fn remap(&self, f: &dyn Fn(usize) -> usize) -> Tree {
+        match self {
+            Tree::Leaf(i) => Tree::Leaf(f(*i)),
+            Tree::Or(xs) => Tree::Or(xs.iter().map(|x| x.remap(f)).collect()),
+            Tree::And(xs) => Tree::And(xs.iter().map(|x| x.remap(f)).collect()),
+            Tree::Not(x) => Tree::Not(Box::new(x.remap(f))),
+        }
+    }
+}
+
+#[derive(Debug)]
+struct Group {
+    dfa: dense::DFA<Vec<u32>>,
+    start: StateID,
+    /// Local pattern index → leaf id.
+    leaves: Vec<usize>,
+}
+
+#[derive(Debug)]
+struct ExprInfo {
+    name: String,
+    tree: Tree,
+    /// Indexed by light id; `None` = every light.
+    lights: Option<Vec<bool>>,
+    light_names: Option<Vec<String>>,
+}
+
+/// Statistics of one DFA of a set.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct DfaStats {
+    /// Number of leaf patterns in the DFA.
+    pub patterns: usize,
+    /// States reachable from the start state.
+    pub states: usize,
+    /// Heap memory of the DFA's tables.
+    pub memory_bytes: usize,
+    /// Number of byte equivalence classes.
+    pub byte_classes: usize,
+}
+
+/// Compiled expressions over one alphabet.
+#[derive(Debug)]
+pub struct LpeSet {
+    enc: Encoding,
+    groups: Vec<Group>,
+    leaf_hirs: Vec<Hir>,
+    exprs: Vec<ExprInfo>,
+    opts: CompileOptions,
+}
+
+/// The DFA states of a partly stepped path, one per DFA of the set.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct Cursor {
+    states: Vec<StateID>,
+}
+
+fn thompson_config(opts: &CompileOptions) -> thompson::Config {
+    thompson::Config::new()
+        .utf8(false)
+        .shrink(false)
+        .which_captures(thompson::WhichCaptures::None)
+        .nfa_size_limit(Some(opts.nfa_size_limit))
+}
+
+enum BuildFail {
+    SizeLimit(String),
+    Other(String),
+}
+
+fn build_dfa(
+    hirs: &[&Hir],
+    limit: usize,
+    opts: &CompileOptions,
+) -> Result<dense::DFA<Vec<u32>>, BuildFail> {
+    let nfa = thompson::Compiler::new()
+        .configure(thompson_config(opts))
+        .build_many_from_hir(hirs)
+        .map_err(|e| match e.size_limit() {
+            Some(l) => BuildFail::SizeLimit(format!(
+                "its automaton exceeds {l} bytes before determinisation"
+            )),
+            None => BuildFail::Other(e.to_string()),
+        })?;
+    dense::Builder::new()
+        .configure(
+            dense::Config::new()
+                .match_kind(MatchKind::All)
+                .start_kind(StartKind::Anchored)
+                .minimize(false)
+                .accelerate(false)
+                .specialize_start_states(false)
+                .determinize_size_limit(Some(limit))
+                .dfa_size_limit(Some(limit)),
+        )
+        .build_from_nfa(&nfa)
+        .map_err(|e| {
+            if e.is_size_limit_exceeded() {
+                BuildFail::SizeLimit(format!("its DFA exceeds the size limit ({e})"))
+            } else {
+                BuildFail::Other(e.to_string())
+            }
+        })
+}
+
+fn anchored_start(dfa: &dense::DFA<Vec<u32>>) -> StateID {
+    dfa.start_state(&start::Config::new().anchored(Anchored::Yes))
+        .expect("anchored start states are built (StartKind::Anchored) and no look-behind is used")
+}
+
+impl LpeSet {
+    /// Compiles `specs` against `alphabet`.
+    pub fn compile(
+        specs: &[LpeSpec],
+        alphabet: &Alphabet,
+        opts: &CompileOptions,
+    ) -> Result<Compiled, CompileError> {
+        let mut low = Lowerer::new(alphabet);
+        let mut leaf_hirs: Vec<Hir> = Vec::new();
+        let mut leaf_owner: Vec<usize> = Vec::new();
+        let mut leaf_index: HashMap<String, usize> = HashMap::new();
+        let mut exprs = Vec::new();
+        let mut warnings = Vec::new();
+        for (k, spec) in specs.iter().enumerate() {
+            let tree = lower_tree(&spec.expr, &mut low, &mut |hir: Hir| {
+                let key = hir.to_string();
+                *leaf_index.entry(key).or_insert_with(|| {
+                    leaf_hirs.push(hir);
+                    leaf_owner.push(k);
+                    leaf_hirs.len() - 1
+                })
+            })
+            .map_err(|LowerError::TooComplex| CompileError::TooComplex {
+                name: spec.name.clone(),
+            })?;
+            let (lights, light_names) = match &spec.lights {
+                Some(names) if !names.is_empty() => {
+                    let mut mask = vec![false; alphabet.lights.len()];
+                    for n in names {
+                        match alphabet.lights.get(n) {
+                            Some(id) => mask[id as usize] = true,
+                            None => warnings.push(Warning {
+                                span: None,
+                                message: format!(
+                                    "light select of `{}`: the log has no light named `{n}`{}",
+                                    spec.name,
+                                    nearest_labels(alphabet, n)
+                                ),
+                            }),
+                        }
+                    }
+                    (Some(mask), Some(names.clone()))
+                }
+                _ => (None, None),
+            };
+            exprs.push(ExprInfo {
+                name: spec.name.clone(),
+                tree,
+                lights,
+                light_names,
+            });
+        }
+        for w in low.warnings.drain(..) {
+            if !warnings.contains(&w) {
+                warnings.push(w);
+            }
+        }
+        let enc = low.encoding();
+        let mut groups = Vec::new();
+        let all: Vec<usize> = (0..leaf_hirs.len()).collect();
+        build_groups(&leaf_hirs, &all, opts, &mut groups).map_err(|(leaf, fail)| {
+            let name = specs[leaf_owner[leaf]].name.clone();
+            match fail {
+                BuildFail::SizeLimit(detail) => CompileError::TooLarge {
+                    name,
+                    limit: opts.single_size_limit,
+                    detail,
+                },
+                BuildFail::Other(detail) => CompileError::Build { name, detail },
+            }
+        })?;
+        Ok(Compiled {
+            set: LpeSet {
+                enc,
+                groups,
+                leaf_hirs,
+                exprs,
+                opts: opts.clone(),
+            },
+            warnings,
+        })
+    }
+
+    /// Number of expressions.
+    pub fn len(&self) -> usize {
+        self.exprs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.exprs.is_empty()
+    }
+
+    /// The name of expression `i`.
+    pub fn name(&self, i: usize) -> &str {
+        &self.exprs[i].name
+    }
+
+    /// The byte layout of events in this set's DFAs.
+    pub fn encoding(&self) -> Encoding {
+        self.enc
+    }
+
+    /// Number of distinct leaf patterns.
+    pub fn pattern_count(&self) -> usize {
+        self.leaf_hirs.len()
+    }
+
+    /// The leaf patterns of expression `i`, printed as `(?-u)` byte regexes.
+    pub fn patterns_of(&self, i: usize) -> Vec<String> {
+        let mut leaves = Vec::new();
+        self.exprs[i].tree.leaves(&mut leaves);
+        leaves
+            .into_iter()
+            .map(|l| format!("(?-u){}", self.leaf_hirs[l]))
+            .collect()
+    }
+
+    /// Statistics of every DFA in the set.
+    pub fn dfa_stats(&self) -> Vec<DfaStats> {
+        self.groups
+            .iter()
+            .map(|g| DfaStats {
+                patterns: g.leaves.len(),
+                states: reachable_states(&g.dfa, g.start).len(),
+                memory_bytes: g.dfa.memory_usage(),
+                byte_classes: g.dfa.byte_classes().alphabet_len(),
+            })
+            .collect()
+    }
+
+    /// The cursor before the first event.
+    pub fn start(&self) -> Cursor {
+        Cursor {
+            states: self.groups.iter().map(|g| g.start).collect(),
+        }
+    }
+
+    /// Steps every DFA over one event.
+    pub fn step(&self, cursor: &mut Cursor, e: &Event) {
+        let mut buf = [0u8; MAX_EVENT_BYTES];
+        let bytes = self.enc.encode(e, &mut buf);
+        for (g, s) in self.groups.iter().zip(cursor.states.iter_mut()) {
+            let mut st = *s;
+            for &b in bytes {
+                st = g.dfa.next_state(st, b);
+            }
+            *s = st;
+        }
+    }
+
+    /// Whether no continuation can make any leaf pattern match (every DFA is dead). For
+    /// expressions with `^` or `-` this does not mean the expression cannot match.
+    pub fn all_leaves_dead(&self, cursor: &Cursor) -> bool {
+        self.groups
+            .iter()
+            .zip(&cursor.states)
+            .all(|(g, &s)| g.dfa.is_dead_state(s))
+    }
+
+    /// Which leaf patterns match the path stepped so far, as a bit per leaf.
+    fn leaf_matches(&self, cursor: &Cursor) -> Vec<bool> {
+        let mut leaf = vec![false; self.leaf_hirs.len()];
+        for (g, &s) in self.groups.iter().zip(&cursor.states) {
+            let eoi = g.dfa.next_eoi_state(s);
+            if g.dfa.is_match_state(eoi) {
+                for i in 0..g.dfa.match_len(eoi) {
+                    leaf[g.leaves[g.dfa.match_pattern(eoi, i).as_usize()]] = true;
+                }
+            }
+        }
+        leaf
+    }
+
+    fn light_ok(&self, x: &ExprInfo, last: Option<&Event>) -> bool {
+        match (&x.lights, last) {
+            (Some(mask), Some(e)) if e.ty == EventType::Light => e
+                .light
+                .is_some_and(|l| mask.get(l.index()).copied().unwrap_or(false)),
+            _ => true,
+        }
+    }
+
+    /// Which expressions accept the path stepped so far, whose last event is `last`
+    /// (needed for light select). `out` receives one bool per expression.
+    pub fn accepted_into(&self, cursor: &Cursor, last: Option<&Event>, out: &mut Vec<bool>) {
+        let leaf = self.leaf_matches(cursor);
+        out.clear();
+        out.extend(
+            self.exprs
+                .iter()
+                .map(|x| x.tree.eval(&|i| leaf[i]) && self.light_ok(x, last)),
+        );
+    }
+
+    /// Which expressions match the whole event string `path`, one bool per expression.
+    pub fn matches(&self, path: &[Event]) -> Vec<bool> {
+        let mut c = self.start();
+        for e in path {
+            self.step(&mut c, e);
+        }
+        let mut out = Vec::with_capacity(self.exprs.len());
+        self.accepted_into(&c, path.last(), &mut out);
+        out
+    }
+
+    /// Whether expression `i` matches `path`.
+    pub fn matches_one(&self, i: usize, path: &[Event]) -> bool {
+        self.matches(path)[i]
+    }
+
+    /// Explains why expression `i` does or does not match `path`: the first event after
+    /// which no completion of the path can match, and what the expression could accept at
+    /// that position instead.
+    pub fn explain(
+        &self,
+        i: usize,
+        path: &[Event],
+        alphabet: &Alphabet,
+    ) -> Result<Explanation, CompileError> {
+        let x = &self.exprs[i];
+        let oracle = Oracle::build(self, x, alphabet)?;
+        let mut ex = oracle.explain(path, alphabet);
+        if !ex.matched && x.lights.is_some() {
+            let mut c = self.start();
+            for e in path {
+                self.step(&mut c, e);
+            }
+            let leaf = self.leaf_matches(&c);
+            ex.excluded_by_light_select =
+                x.tree.eval(&|l| leaf[l]) && !self.light_ok(x, path.last());
+        }
+        Ok(ex)
+    }
+
+    /// Whether expression `i` can match any complete path over this alphabet (with its
+    /// light select).
+    pub fn can_match_anything(&self, i: usize, alphabet: &Alphabet) -> Result<bool, CompileError> {
+        let oracle = Oracle::build(self, &self.exprs[i], alphabet)?;
+        Ok(oracle.good(oracle.start))
+    }
+}
+
+fn build_groups(
+    hirs: &[Hir],
+    ids: &[usize],
+    opts: &CompileOptions,
+    out: &mut Vec<Group>,
+) -> Result<(), (usize, BuildFail)> {
+    if ids.is_empty() {
+        return Ok(());
+    }
+    let limit = if ids.len() == 1 {
+        opts.single_size_limit
+    } else {
+        opts.group_size_limit
+    };
+    let refs: Vec<&Hir> = ids.iter().map(|&i| &hirs[i]).collect();
+    match build_dfa(&refs, limit, opts) {
+        Ok(dfa) => {
+            let start = anchored_start(&dfa);
+            out.push(Group {
+                dfa,
+                start,
+                leaves: ids.to_vec(),
+            });
+            Ok(())
+        }
+        Err(BuildFail::SizeLimit(_)) if ids.len() > 1 => {
+            let (a, b) = ids.split_at(ids.len() / 2);
+            build_groups(hirs, a, opts, out)?;
+            build_groups(hirs, b, opts, out)
+        }
+        Err(fail) => Err((ids[0], fail)),
+    }
+}
+
+/// Lowers the boolean tree, registering each plain regex as a leaf.
+fn lower_tree(
+    e: &PathExpr,
+    low: &mut Lowerer,
+    leaf: &mut dyn FnMut(Hir) -> usize,
+) -> Result<Tree, LowerError> {
+    Ok(match e {
+        PathExpr::Path(r) => Tree::Leaf(leaf(low.lower_path(r)?)),
+        PathExpr::Union(xs) => Tree::Or(
+            xs.iter()
+                .map(|x| lower_tree(x, low, leaf))
+                .collect::<Result<_, _>>()?,
+        ),
+        PathExpr::Inter(xs) => Tree::And(
+            xs.iter()
+                .map(|x| lower_tree(x, low, leaf))
+                .collect::<Result<_, _>>()?,
+        ),
+        PathExpr::Diff(a, b) => Tree::And(vec![
+            lower_tree(a, low, leaf)?,
+            Tree::Not(Box::new(lower_tree(b, low, leaf)?)),
+        ]),
+        PathExpr::Not(a) => Tree::Not(Box::new(lower_tree(a, low, leaf)?)),
+    })
+}
+
+/// Every state reachable from `start`, in BFS order, with its successor per byte class
+/// representative.
+fn reachable_states(dfa: &dense::DFA<Vec<u32>>, start: StateID) -> Vec<StateID> {
+    let reps: Vec<u8> = dfa
+        .byte_classes()
+        .representatives(0..=255)
+        .filter_map(|u| u.as_u8())
+        .collect();
+    let mut seen: HashMap<StateID, ()> = HashMap::new();
+    let mut order = vec![start];
+    seen.insert(start, ());
+    let mut k = 0;
+    while k < order.len() {
+        let s = order[k];
+        k += 1;
+        for &b in &reps {
+            let t = dfa.next_state(s, b);
+            if seen.insert(t, ()).is_none() {
+                order.push(t);
+            }
+        }
+    }
+    order
+}
+
+// ---------------------------------------------------------------------------------------
+// Explain: exact "can any completion still match" analysis.
+
+/// The result of [`LpeSet::explain`].
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Explanation {
+    /// Whether the expression (with its light select) matches the path.
+    pub matched: bool,
+    /// The index of the first event after which no completion of the path can match
+    /// (`None` when the path matches, or when the expression matches no path at all).
+    pub failed_at: Option<usize>,
+    /// What the expression could accept at `failed_at` instead of the event there, in
+    /// LPE notation (empty when nothing could: the prefix before it was already complete).
+    pub could_accept: Vec<String>,
+    /// The expression matches no complete path over this alphabet at all.
+    pub matches_nothing: bool,
+    /// The path ends in a light that the expression's light select excludes.
+    pub excluded_by_light_select: bool,
+}
+
+/// A DFA of one expression's leaves plus the universe (and light select), with the set of
+/// states from which an accepting completion exists.
+struct Oracle<'s> {
+    set: &'s LpeSet,
+    dfa: dense::DFA<Vec<u32>>,
+    start: StateID,
+    /// Formula over local patterns: 0 = universe, 1 = light select (or universe again),
+    /// 2.. = the expression's leaves.
+    tree: Tree,
+    good: HashMap<StateID, bool>,
+}
+
+impl<'s> Oracle<'s> {
+    fn build(
+        set: &'s LpeSet,
+        x: &ExprInfo,
+        alphabet: &Alphabet,
+    ) -> Result<Oracle<'s>, CompileError> {
+        let mut leaves = Vec::new();
+        x.tree.leaves(&mut leaves);
+        let mut low = Lowerer::new(alphabet);
+        let lower = |low: &mut Lowerer, r: &Regex| {
+            low.lower_path(r)
+                .map_err(|LowerError::TooComplex| CompileError::TooComplex {
+                    name: x.name.clone(),
+                })
+        };
+        let universe = lower(&mut low, &universe_regex())?;
+        let select = match &x.light_names {
+            Some(names) => lower(&mut low, &light_select_regex(names))?,
+            None => universe.clone(),
+        };
+        let mut hirs: Vec<&Hir> = vec![&universe, &select];
+        hirs.extend(leaves.iter().map(|&l| &set.leaf_hirs[l]));
+        let dfa = build_dfa(&hirs, set.opts.single_size_limit, &set.opts).map_err(|f| match f {
+            BuildFail::SizeLimit(detail) => CompileError::TooLarge {
+                name: x.name.clone(),
+                limit: set.opts.single_size_limit,
+                detail,
+            },
+            BuildFail::Other(detail) => CompileError::Build {
+                name: x.name.clone(),
+                detail,
+            },
+        })?;
+        let local: HashMap<usize, usize> = leaves
+            .iter()
+            .enumerate()
+            .map(|(k, &l)| (l, k + 2))
+            .collect();
+        let tree = Tree::And(vec![
+            Tree::Leaf(0),
+            Tree::Leaf(1),
+            x.tree.remap(&|l| local[&l]),
+        ]);
+        let start = anchored_start(&dfa);
+        let mut o = Oracle {
+            set,
+            dfa,
+            start,
+            tree,
+            good: HashMap::new(),
+        };
+        o.compute_good();
+        Ok(o)
+    }
+
+    fn accepts_here(&self, s: StateID) -> bool {
+        let eoi = self.dfa.next_eoi_state(s);
+        if !self.dfa.is_match_state(eoi) {
+            return self.tree.eval(&|_| false);
+        }
+        let n = self.dfa.match_len(eoi);
+        let pats: Vec<usize> = (0..n)
+            .map(|i| self.dfa.match_pattern(eoi, i).as_usize())
+            .collect();
+        self.tree.eval(&|p| pats.contains(&p))
+    }
+
+    fn compute_good(&mut self) {
+        let states = reachable_states(&self.dfa, self.start);
+        let reps: Vec<u8> = self
+            .dfa
+            .byte_classes()
+            .representatives(0..=255)
+            .filter_map(|u| u.as_u8())
+            .collect();
+        let index: HashMap<StateID, usize> =
+            states.iter().enumerate().map(|(i, &s)| (s, i)).collect();
+        let mut preds: Vec<Vec<usize>> = vec![Vec::new(); states.len()];
+        for (i, &s) in states.iter().enumerate() {
+            for &b in &reps {
+                let t = index[&self.dfa.next_state(s, b)];
+                preds[t].push(i);
+            }
+        }
+        let mut good = vec![false; states.len()];
+        let mut work: Vec<usize> = Vec::new();
+        for (i, &s) in states.iter().enumerate() {
+            if self.accepts_here(s) {
+                good[i] = true;
+                work.push(i);
+            }
+        }
+        while let Some(t) = work.pop() {
+            for &p in &preds[t] {
+                if !good[p] {
+                    good[p] = true;
+                    work.push(p);
+                }
+            }
+        }
+        self.good = states.into_iter().zip(good).collect();
+    }
+
+    fn good(&self, s: StateID) -> bool {
+        self.good.get(&s).copied().unwrap_or(false)
+    }
+
+    fn step_bytes(&self, mut s: StateID, bytes: &[u8]) -> StateID {
+        for &b in bytes {
+            s = self.dfa.next_state(s, b);
+        }
+        s
+    }
+
+    fn explain(&self, path: &[Event], alphabet: &Alphabet) -> Explanation {
+        let enc = self.set.enc;
+        let mut buf = [0u8; MAX_EVENT_BYTES];
+        let mut s = self.start;
+        let mut ex = Explanation {
+            matched: false,
+            failed_at: None,
+            could_accept: Vec::new(),
+            matches_nothing: !self.good(self.start),
+            excluded_by_light_select: false,
+        };
+        if ex.matches_nothing {
+            return ex;
+        }
+        for (i, e) in path.iter().enumerate() {
+            let next = self.step_bytes(s, enc.encode(e, &mut buf));
+            if !self.good(next) {
+                ex.failed_at = Some(i);
+                ex.could_accept = self.could_accept(s, alphabet);
+                break;
+            }
+            s = next;
+        }
+        if ex.failed_at.is_none() {
+            ex.matched = self.accepts_here(s);
+        }
+        ex
+    }
+
+    /// The events acceptable from state `s` that keep a completion possible.
+    fn could_accept(&self, s: StateID, alphabet: &Alphabet) -> Vec<String> {
+        let enc = self.set.enc;
+        let mut out: Vec<String> = Vec::new();
+        for ty in EventType::ALL {
+            for sc in Scatter::ALL {
+                if !is_valid_kind(ty, sc) {
+                    continue;
+                }
+                let s1 = self.dfa.next_state(s, Encoding::code(ty, sc));
+                if !self.good(s1) {
+                    continue;
+                }
+                let (a_max, a_kind) = match ty {
+                    EventType::Camera | EventType::Background => (0, LabelKind::Object),
+                    EventType::Light => (enc.lights, LabelKind::Light),
+                    _ => (enc.objects, LabelKind::Object),
+                };
+                let m_max = if ty.carries_object_labels() {
+                    enc.materials
+                } else {
+                    0
+                };
+                let alts = self.slot_alternatives(s1, a_max, enc.a_width, m_max, enc.m_width);
+                let mut head = String::new();
+                head.push(ty.as_char());
+                if let Some(c) = sc.as_char() {
+                    head.push(c);
+                }
+                for (a, b, c) in alts {
+                    let mut text = format!("<{head}");
+                    describe_slot(&mut text, &a, a_max, a_kind, alphabet);
+                    describe_slot(&mut text, &b, m_max, LabelKind::Material, alphabet);
+                    describe_slot(&mut text, &c, m_max, LabelKind::Material, alphabet);
+                    text.push('>');
+                    let text = if text == format!("<{head}>") && sc == Scatter::None {
+                        head.clone()
+                    } else {
+                        text
+                    };
+                    if !out.contains(&text) {
+                        out.push(text);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Groups the values of slots A, B, C (stepped in order) that keep a completion
+    /// possible, as (A values, B values, C values) products.
+    fn slot_alternatives(
+        &self,
+        s: StateID,
+        a_max: u32,
+        a_w: usize,
+        m_max: u32,
+        m_w: usize,
+    ) -> Vec<(Vec<u32>, Vec<u32>, Vec<u32>)> {
+        let mut out = Vec::new();
+        for (sa, avals) in self.group_values(s, a_max, a_w) {
+            for (sb, bvals) in self.group_values(sa, m_max, m_w) {
+                for (sc, cvals) in self.group_values(sb, m_max, m_w) {
+                    if self.good(sc) {
+                        out.push((avals.clone(), bvals.clone(), cvals));
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// The values `0..=max` grouped by the state they lead to, keeping live states only.
+    fn group_values(&self, s: StateID, max: u32, w: usize) -> Vec<(StateID, Vec<u32>)> {
+        let mut groups: Vec<(StateID, Vec<u32>)> = Vec::new();
+        let mut bytes = [0u8; 4];
+        for v in 0..=max {
+            for (i, b) in bytes[..w].iter_mut().enumerate() {
+                *b = (v >> (8 * (w - 1 - i))) as u8;
+            }
+            let t = self.step_bytes(s, &bytes[..w]);
+            if !self.good(t) {
+                continue;
+            }
+            match groups.iter_mut().find(|g| g.0 == t) {
+                Some(g) => g.1.push(v),
+                None => groups.push((t, vec![v])),
+            }
+        }
+        groups
+    }
+}
+
+/// Appends a label constraint for slot values `vals` (of `0..=max`) to `text`.
+fn describe_slot(text: &mut String, vals: &[u32], max: u32, kind: LabelKind, a: &Alphabet) {
+    if vals.len() as u64 == u64::from(max) + 1 {
+        return; // any label, or none
+    }
+    let name = |v: u32| -> String {
+        let mut s = String::new();
+        let n = match kind {
+            LabelKind::Object => a.objects.name(v - 1),
+            LabelKind::Material => a.materials.name(v - 1),
+            LabelKind::Light => a.lights.name(v - 1),
+        }
+        .unwrap_or("?");
+        let _ = write_label(&mut s, kind, n);
+        s
+    };
+    let missing: Vec<u32> = (0..=max).filter(|v| !vals.contains(v)).collect();
+    if vals.len() <= missing.len() || missing.contains(&0) {
+        let named: Vec<String> = vals.iter().filter(|&&v| v != 0).map(|&v| name(v)).collect();
+        match (named.len(), vals.contains(&0)) {
+            (1, false) => text.push_str(&named[0]),
+            (_, false) => {
+                let _ = write!(text, "[{}]", named.concat());
+            }
+            (_, true) => {
+                // Values including "no label" but not all: describe by exclusion.
+                let ex: Vec<String> = missing.iter().map(|&v| name(v)).collect();
+                let _ = write!(text, "[^{}]", ex.concat());
+            }
+        }
+    } else {
+        let ex: Vec<String> = missing.iter().map(|&v| name(v)).collect();
+        let _ = write!(text, "[^{}]", ex.concat());
+    }
+}
+
+/// `C [RTV]* ([L with one of names] | O | B)`: the paths a light select keeps.
+fn light_select_regex(names: &[String]) -> Regex {
+    let Regex::Concat(mut parts) = universe_regex() else {
+        unreachable!("the universe is a concatenation")
+    };
+    let refs = names
+        .iter()
+        .map(|n| LabelRef {
+            name: n.clone(),
+            ns: LabelNs::ObjectOrLight,
+            spelling: LabelSpelling::Explicit,
+            span: Span::default(),
+        })
+        .collect();
+    let last = Regex::Event(EventPat {
+        terms: vec![
+            EventTerm {
+                types: TypeSet::single(EventType::Light),
+                scatters: ScatterSet::ALL,
+                labels: vec![LabelClause::AnyOf(refs)],
+            },
+            EventTerm {
+                types: TypeSet(
+                    TypeSet::single(EventType::Emissive).0
+                        | TypeSet::single(EventType::Background).0,
+                ),
+                scatters: ScatterSet::ALL,
+                labels: vec![],
+            },
+        ],
+        span: Span::default(),
+    });
+    parts.pop();
+    parts.push(last);
+    Regex::Concat(parts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::event::EventString;
+
+    fn ev(t: EventType, s: Option<Scatter>, labels: Vec<LabelClause>) -> Regex {
+        Regex::Event(EventPat {
+            terms: vec![EventTerm {
+                types: TypeSet::single(t),
+                scatters: s.map_or(ScatterSet::ALL, ScatterSet::single),
+                labels,
+            }],
+            span: Span::default(),
+        })
+    }
+
+    fn obj(name: &str) -> LabelClause {
+        LabelClause::AnyOf(vec![LabelRef {
+            name: name.into(),
+            ns: LabelNs::ObjectOrLight,
+            spelling: LabelSpelling::Plain,
+            span: Span::default(),
+        }])
+    }
+
+    fn spec(name: &str, expr: PathExpr) -> LpeSpec {
+        LpeSpec {
+            name: name.into(),
+            expr,
+            lights: None,
+        }
+    }
+
+    fn crdl(label: Option<&str>) -> PathExpr {
+        PathExpr::Path(Regex::Concat(vec![
+            ev(EventType::Camera, None, vec![]),
+            ev(
+                EventType::Reflect,
+                Some(Scatter::Diffuse),
+                label.map(obj).into_iter().collect(),
+            ),
+            ev(EventType::Light, None, vec![]),
+        ]))
+    }
+
+    #[test]
+    fn plain_and_boolean_expressions_match() {
+        let mut a = Alphabet::new();
+        let paths: Vec<EventString> = [
+            "C<RD'cube'><L'key'>",
+            "C<RD'floor'><L'key'>",
+            "C<RG'cube'><L'key'>",
+            "C<RD'cube'>B",
+        ]
+        .iter()
+        .map(|p| EventString::parse(p, &mut a).unwrap())
+        .collect();
+        let specs = vec![
+            spec("lighting", crdl(None)),
+            spec(
+                "minus_cube",
+                PathExpr::Diff(Box::new(crdl(None)), Box::new(crdl(Some("cube")))),
+            ),
+            spec("not_lighting", PathExpr::Not(Box::new(crdl(None)))),
+        ];
+        let c = LpeSet::compile(&specs, &a, &CompileOptions::default()).unwrap();
+        assert!(c.warnings.is_empty(), "{:?}", c.warnings);
+        let got: Vec<Vec<bool>> = paths.iter().map(|p| c.set.matches(p.events())).collect();
+        assert_eq!(
+            got,
+            vec![
+                vec![true, false, false],
+                vec![true, true, false],
+                vec![false, false, true],
+                vec![false, false, true],
+            ]
+        );
+        // Light select.
+        let mut ls = spec("lighting_fill", crdl(None));
+        ls.lights = Some(vec!["fill".into()]);
+        let c2 = LpeSet::compile(&[ls], &a, &CompileOptions::default()).unwrap();
+        assert_eq!(c2.warnings.len(), 1, "unknown light warns");
+        assert!(!c2.set.matches(paths[0].events())[0]);
+        let ex = c2.set.explain(0, paths[0].events(), &a).unwrap();
+        assert!(ex.matches_nothing || ex.excluded_by_light_select, "{ex:?}");
+    }
+
+    #[test]
+    fn explain_names_the_failing_event() {
+        let mut a = Alphabet::new();
+        let p = EventString::parse("C<RG'cube'><L'key'>", &mut a).unwrap();
+        EventString::parse("C<RD'floor'><L'key'>", &mut a).unwrap();
+        let c = LpeSet::compile(
+            &[spec("l", crdl(Some("floor")))],
+            &a,
+            &CompileOptions::default(),
+        )
+        .unwrap();
+        let ex = c.set.explain(0, p.events(), &a).unwrap();
+        assert!(!ex.matched);
+        assert_eq!(ex.failed_at, Some(1));
+        assert_eq!(ex.could_accept, vec!["<RD'floor'>".to_string()]);
+        let stats = c.set.dfa_stats();
+        assert_eq!(stats.len(), 1);
+        assert!(stats[0].states > 3);
+    }
+
+    #[test]
+    fn more_than_255_labels_use_two_byte_slots() {
+        let mut a = Alphabet::new();
+        for i in 0..1000 {
+            a.objects.intern(&format!("o{i}"));
+        }
+        let mut paths = Vec::new();
+        for i in [0, 254, 255, 256, 511, 999] {
+            paths.push(EventString::parse(&format!("C<RD'o{i}'>L"), &mut a).unwrap());
+        }
+        assert_eq!(Encoding::new(&a).a_width, 2);
+        let specs: Vec<LpeSpec> = [0, 255, 256, 999]
+            .iter()
+            .map(|i| spec(&format!("o{i}"), crdl(Some(&format!("o{i}")))))
+            .collect();
+        let c = LpeSet::compile(&specs, &a, &CompileOptions::default()).unwrap();
+        let m: Vec<Vec<bool>> = paths.iter().map(|p| c.set.matches(p.events())).collect();
+        assert_eq!(m[0], vec![true, false, false, false]);
+        assert_eq!(m[1], vec![false, false, false, false]);
+        assert_eq!(m[2], vec![false, true, false, false]);
+        assert_eq!(m[3], vec![false, false, true, false]);
+        assert_eq!(m[4], vec![false, false, false, false]);
+        assert_eq!(m[5], vec![false, false, false, true]);
+    }
+}
