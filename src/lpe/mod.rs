@@ -13,6 +13,7 @@
 pub mod ast;
 pub mod compile;
 pub mod parse;
+pub mod presets;
 pub mod reference;
 pub mod set;
 

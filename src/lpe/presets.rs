@@ -1,0 +1,1 @@
+//! V-Ray presets by name: placeholder, being written.
