@@ -359,10 +359,39 @@ impl<'a> Lowerer<'a> {
 
     fn lower_event(&mut self, p: &EventPat) -> Result<Hir, LowerError> {
         let mut alts = Vec::new();
+        let warnings_before = self.warnings.len();
+        let mut any_kind = false;
         for t in &p.terms {
-            for part in [Part::Bare, Part::Light, Part::Surface] {
+            let parts: Vec<Part> = [Part::Bare, Part::Light, Part::Surface]
+                .into_iter()
+                .filter(|&part| !term_codes(t, part).is_empty())
+                .collect();
+            any_kind |= !parts.is_empty();
+            for c in &t.labels {
+                let (LabelClause::AnyOf(refs) | LabelClause::NoneOf(refs)) = c;
+                let negated = matches!(c, LabelClause::NoneOf(_));
+                for r in refs {
+                    self.check_label(r, &parts, negated);
+                }
+            }
+            for part in parts {
                 self.lower_term_part(t, part, &mut alts)?;
             }
+        }
+        // Kinds that never occur are the parser's warning; labels the log lacks were just
+        // warned about. What is left: label constraints that exclude each other.
+        if alts.is_empty() && any_kind && self.warnings.len() == warnings_before {
+            let mut shown = String::new();
+            for t in &p.terms {
+                let _ = crate::lpe::ast::write_term(&mut shown, t, crate::lpe::ast::Dialect::VRay);
+            }
+            self.warnings.push(Warning {
+                span: Some((p.span.start, p.span.end)),
+                message: format!(
+                    "`{shown}` matches no event over the log's labels: an event has one object \
+                     label, one material and one lobe label, and an L event one light name"
+                ),
+            });
         }
         Ok(Hir::alternation(alts))
     }
@@ -391,7 +420,6 @@ impl<'a> Lowerer<'a> {
     /// The values slot A/B/C must take for `r` to hold, as (A, material) sets: the label
     /// holds when A ∈ first, or B ∈ second, or C ∈ second.
     fn ref_values(&mut self, r: &LabelRef, part: Part) -> (Vec<u32>, Vec<u32>) {
-        self.check_label(r);
         let a = self.alphabet;
         let obj = a.objects.get(&r.name).map(|i| i + 1);
         let light = a.lights.get(&r.name).map(|i| i + 1);
@@ -458,17 +486,10 @@ impl<'a> Lowerer<'a> {
         part: Part,
         alts: &mut Vec<Hir>,
     ) -> Result<(), LowerError> {
-        let codes: Vec<u8> = t
-            .types
-            .iter()
-            .filter(|&ty| Part::of(ty) == part)
-            .flat_map(|ty| {
-                t.scatters
-                    .iter()
-                    .filter(move |&s| is_valid_kind(ty, s))
-                    .map(move |s| Encoding::code(ty, s))
-            })
-            .collect();
+        let codes = term_codes(t, part);
+        if codes.is_empty() {
+            return Ok(());
+        }
         let dom = self.domain(part);
         let mut products = vec![dom.clone()];
         for c in &t.labels {
@@ -486,9 +507,6 @@ impl<'a> Lowerer<'a> {
                 return Err(LowerError::TooComplex);
             }
             products = next;
-        }
-        if codes.is_empty() {
-            return Ok(());
         }
         let code_class = class(codes.iter().map(|&c| (c, c)));
         for p in products {
@@ -512,14 +530,23 @@ impl<'a> Lowerer<'a> {
         }
     }
 
-    /// Warns about labels the alphabet does not have, or that it suggests reading otherwise.
-    fn check_label(&mut self, r: &LabelRef) {
+    /// Warns about labels the alphabet does not have for the event kinds `parts` of the
+    /// term they constrain, or that the tables suggest reading otherwise.
+    fn check_label(&mut self, r: &LabelRef, parts: &[Part], negated: bool) {
         let a = self.alphabet;
         let name = r.name.as_str();
         let is_obj = a.objects.get(name).is_some();
         let is_light = a.lights.get(name).is_some();
         let is_mat = a.materials.get(name).is_some();
+        let surface = parts.contains(&Part::Surface);
+        let light = parts.contains(&Part::Light);
+        let effect = if negated {
+            "so it excludes nothing"
+        } else {
+            "so it matches nothing"
+        };
         match (r.ns, r.spelling) {
+            (LabelNs::Material, _) if !surface => {} // the parser warned: no such event kind
             (LabelNs::Material, LabelSpelling::MPrefix) => {
                 let whole = format!("m{name}");
                 let whole_obj = a.objects.get(&whole).is_some() || a.lights.get(&whole).is_some();
@@ -537,8 +564,8 @@ impl<'a> Lowerer<'a> {
                         r,
                         format!(
                             "'{whole}' is read as material label `{name}` (V-Ray's m prefix), \
-                             which the log does not have; it has an object or light label \
-                             `{whole}`: write o'{whole}' to mean it"
+                             which the log does not have, {effect}; it has an object or light \
+                             label `{whole}`: write o'{whole}' to mean it"
                         ),
                     );
                 } else if !is_mat {
@@ -547,7 +574,7 @@ impl<'a> Lowerer<'a> {
                         r,
                         format!(
                             "material label `{name}` (written '{whole}') is in no label table \
-                             of the log, so it matches nothing{near}"
+                             of the log, {effect}{near}"
                         ),
                     );
                 }
@@ -557,37 +584,47 @@ impl<'a> Lowerer<'a> {
                 self.warn(
                     r,
                     format!(
-                        "material label `{name}` is in no label table of the log, so it \
-                         matches nothing{near}"
+                        "material label `{name}` is in no label table of the log, {effect}{near}"
                     ),
                 );
             }
-            (LabelNs::ObjectOrLight, _) if !is_obj && !is_light => {
-                let msg = if is_mat {
+            (LabelNs::Material, _) => {}
+            (LabelNs::ObjectOrLight, _) => {
+                if (surface && is_obj) || (light && is_light) {
+                    return;
+                }
+                let msg = if light && !surface && is_obj {
                     format!(
-                        "no object label or light is named `{name}`, so it matches nothing; \
+                        "on an L event a label is the light's name, and the log has no light \
+                         named `{name}` ({effect}); `{name}` is an object label: to select \
+                         paths that hit that object write it on a scattering or O event"
+                    )
+                } else if surface && !light && is_light {
+                    format!(
+                        "`{name}` is a light's name, not an object label, {effect} here: \
+                         write <L'{name}'> for paths that end at that light"
+                    )
+                } else if is_mat {
+                    format!(
+                        "no object label or light is named `{name}`, {effect}; \
                          the log has a material label `{name}`: write 'm{name}' (or m'{name}')"
                     )
                 } else {
                     let near = self.nearest(name);
-                    format!(
-                        "label `{name}` is in no label table of the log, so it matches \
-                         nothing{near}"
-                    )
+                    format!("label `{name}` is in no label table of the log, {effect}{near}")
                 };
                 self.warn(r, msg);
             }
-            (LabelNs::Any, _) if !is_obj && !is_light && !is_mat => {
+            (LabelNs::Any, _) => {
+                if (surface && (is_obj || is_mat)) || (light && is_light) {
+                    return;
+                }
                 let near = self.nearest(name);
                 self.warn(
                     r,
-                    format!(
-                        "label `{name}` is in no label table of the log, so it matches \
-                         nothing{near}"
-                    ),
+                    format!("label `{name}` is in no label table of the log, {effect}{near}"),
                 );
             }
-            _ => {}
         }
     }
 
@@ -595,6 +632,20 @@ impl<'a> Lowerer<'a> {
     fn nearest(&self, name: &str) -> String {
         nearest_labels(self.alphabet, name)
     }
+}
+
+/// The kind bytes of the (type, scattering) pairs of `t` in `part` that the model has.
+fn term_codes(t: &EventTerm, part: Part) -> Vec<u8> {
+    t.types
+        .iter()
+        .filter(|&ty| Part::of(ty) == part)
+        .flat_map(|ty| {
+            t.scatters
+                .iter()
+                .filter(move |&s| is_valid_kind(ty, s))
+                .map(move |s| Encoding::code(ty, s))
+        })
+        .collect()
 }
 
 /// A suffix for warnings naming the known labels nearest to `name`.
@@ -606,8 +657,12 @@ pub fn nearest_labels(a: &Alphabet, name: &str) -> String {
         ("light", &a.lights, ""),
     ] {
         for n in table.names() {
-            let score = strsim::jaro_winkler(name, n);
-            if score >= 0.7 {
+            // Jaro-Winkler favours shared prefixes; Damerau-Levenshtein catches
+            // transpositions such as `kye` for `key`.
+            let jw = strsim::jaro_winkler(name, n);
+            let dl = strsim::normalized_damerau_levenshtein(name, n);
+            let score = jw.max(dl);
+            if jw >= 0.7 || dl >= 0.5 {
                 cands.push((score, format!("{kind} '{prefix}{n}'")));
             }
         }
@@ -724,5 +779,122 @@ mod tests {
         a.materials.intern("m");
         let e = Encoding::new(&a);
         assert_eq!((e.a_width, e.m_width), (2, 1));
+    }
+}
+
+/// Prints a Hir as a `(?-u)` pattern with every byte as `\xNN`, so that event bytes never
+/// print as stray whitespace or punctuation. `regex_syntax` reads it back to the same Hir.
+pub fn print_byte_pattern(hir: &Hir) -> String {
+    let mut s = String::from("(?-u)");
+    write_hir(&mut s, hir);
+    s
+}
+
+fn write_hir(s: &mut String, hir: &Hir) {
+    use regex_syntax::hir::HirKind;
+    use std::fmt::Write as _;
+    match hir.kind() {
+        HirKind::Empty => s.push_str("(?:)"),
+        HirKind::Literal(lit) => {
+            for b in lit.0.iter() {
+                let _ = write!(s, "\\x{b:02X}");
+            }
+        }
+        HirKind::Class(Class::Bytes(c)) => {
+            let ranges = c.ranges();
+            if ranges.len() == 1 && ranges[0].start() == ranges[0].end() {
+                let _ = write!(s, "\\x{:02X}", ranges[0].start());
+            } else {
+                s.push('[');
+                for r in ranges {
+                    if r.start() == r.end() {
+                        let _ = write!(s, "\\x{:02X}", r.start());
+                    } else {
+                        let _ = write!(s, "\\x{:02X}-\\x{:02X}", r.start(), r.end());
+                    }
+                }
+                if ranges.is_empty() {
+                    // An empty class matches nothing; regex syntax has no literal for it.
+                    s.push_str("^\\x00-\\xFF");
+                }
+                s.push(']');
+            }
+        }
+        HirKind::Class(Class::Unicode(_)) => s.push_str(&hir.to_string()),
+        HirKind::Look(Look::End) => s.push_str("\\z"),
+        HirKind::Look(_) => s.push_str(&hir.to_string()),
+        HirKind::Repetition(r) => {
+            s.push_str("(?:");
+            write_hir(s, &r.sub);
+            s.push(')');
+            match (r.min, r.max) {
+                (0, None) => s.push('*'),
+                (1, None) => s.push('+'),
+                (0, Some(1)) => s.push('?'),
+                (n, None) => {
+                    let _ = write!(s, "{{{n},}}");
+                }
+                (n, Some(m)) if n == m => {
+                    let _ = write!(s, "{{{n}}}");
+                }
+                (n, Some(m)) => {
+                    let _ = write!(s, "{{{n},{m}}}");
+                }
+            }
+        }
+        HirKind::Capture(c) => write_hir(s, &c.sub),
+        HirKind::Concat(xs) => {
+            for x in xs {
+                write_hir(s, x);
+            }
+        }
+        HirKind::Alternation(xs) => {
+            s.push_str("(?:");
+            for (i, x) in xs.iter().enumerate() {
+                if i > 0 {
+                    s.push('|');
+                }
+                write_hir(s, x);
+            }
+            s.push(')');
+        }
+    }
+}
+
+#[cfg(test)]
+mod print_tests {
+    use super::*;
+    use crate::lpe::ast::Dialect;
+
+    #[test]
+    fn byte_patterns_read_back_to_the_same_language() {
+        let mut a = Alphabet::new();
+        for i in 0..300 {
+            a.objects.intern(&format!("o{i}"));
+        }
+        a.materials.intern("red");
+        a.lights.intern("key");
+        for text in [
+            "C<RD>L",
+            "C<RD'o7'>.*[OB]",
+            "C.[^'o1''o299'].+<L'key'>",
+            "C.'mred'{2,5}L",
+            "C<R[GS]>?T*B",
+        ] {
+            let expr = crate::lpe::parse::parse(text, Dialect::VRay).unwrap().expr;
+            let crate::lpe::ast::PathExpr::Path(r) = expr else {
+                panic!("plain")
+            };
+            let hir = Lowerer::new(&a).lower_path(&r).unwrap();
+            let printed = print_byte_pattern(&hir);
+            assert!(printed.is_ascii());
+            let back = regex_syntax::ParserBuilder::new()
+                .utf8(false)
+                .build()
+                .parse(&printed)
+                .unwrap_or_else(|e| panic!("{text}: {printed}: {e}"));
+            // Same language: the canonical Hir printers agree.
+            assert_eq!(back.to_string(), hir.to_string(), "{text}");
+        }
     }
 }

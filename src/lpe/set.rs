@@ -54,6 +54,10 @@ pub struct CompileOptions {
     pub single_size_limit: usize,
     /// Limit on the Thompson NFA built from one group (huge repetitions). Default: 64 MiB.
     pub nfa_size_limit: usize,
+    /// Warn about expressions (and top-level alternatives) that can match no complete path
+    /// over the alphabet, e.g. `C<RD>` (no terminator). Costs one small DFA per expression.
+    /// Default: true.
+    pub lint: bool,
 }
 
 impl Default for CompileOptions {
@@ -62,6 +66,7 @@ impl Default for CompileOptions {
             group_size_limit: 8 << 20,
             single_size_limit: 256 << 20,
             nfa_size_limit: 64 << 20,
+            lint: true,
         }
     }
 }
@@ -70,14 +75,10 @@ impl Default for CompileOptions {
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum CompileError {
     #[error(
-        "expression `{name}` is too large to compile: {detail} (limit {limit} bytes); \
-         reduce repetition counts or the number of distinct labels it names after `.*`"
+        "expression `{name}` is too large to compile: {detail}; reduce repetition counts \
+         or the number of distinct labels it names after `.*`"
     )]
-    TooLarge {
-        name: String,
-        limit: usize,
-        detail: String,
-    },
+    TooLarge { name: String, detail: String },
     #[error(
         "expression `{name}`: the label constraints on one event expand to more than 4096 \
          alternatives; split the expression"
@@ -195,6 +196,21 @@ enum BuildFail {
     Other(String),
 }
 
+impl BuildFail {
+    fn into_error(self, name: &str, _opts: &CompileOptions) -> CompileError {
+        match self {
+            BuildFail::SizeLimit(detail) => CompileError::TooLarge {
+                name: name.to_string(),
+                detail,
+            },
+            BuildFail::Other(detail) => CompileError::Build {
+                name: name.to_string(),
+                detail,
+            },
+        }
+    }
+}
+
 fn build_dfa(
     hirs: &[&Hir],
     limit: usize,
@@ -205,7 +221,7 @@ fn build_dfa(
         .build_many_from_hir(hirs)
         .map_err(|e| match e.size_limit() {
             Some(l) => BuildFail::SizeLimit(format!(
-                "its automaton exceeds {l} bytes before determinisation"
+                "its NFA exceeds the limit of {l} bytes before determinisation"
             )),
             None => BuildFail::Other(e.to_string()),
         })?;
@@ -223,7 +239,7 @@ fn build_dfa(
         .build_from_nfa(&nfa)
         .map_err(|e| {
             if e.is_size_limit_exceeded() {
-                BuildFail::SizeLimit(format!("its DFA exceeds the size limit ({e})"))
+                BuildFail::SizeLimit(format!("its DFA exceeds the limit of {limit} bytes"))
             } else {
                 BuildFail::Other(e.to_string())
             }
@@ -295,27 +311,21 @@ impl LpeSet {
         let enc = low.encoding();
         let mut groups = Vec::new();
         let all: Vec<usize> = (0..leaf_hirs.len()).collect();
-        build_groups(&leaf_hirs, &all, opts, &mut groups).map_err(|(leaf, fail)| {
-            let name = specs[leaf_owner[leaf]].name.clone();
-            match fail {
-                BuildFail::SizeLimit(detail) => CompileError::TooLarge {
-                    name,
-                    limit: opts.single_size_limit,
-                    detail,
-                },
-                BuildFail::Other(detail) => CompileError::Build { name, detail },
+        build_groups(&leaf_hirs, &all, opts, &mut groups)
+            .map_err(|(leaf, fail)| fail.into_error(&specs[leaf_owner[leaf]].name, opts))?;
+        let set = LpeSet {
+            enc,
+            groups,
+            leaf_hirs,
+            exprs,
+            opts: opts.clone(),
+        };
+        if opts.lint {
+            for (x, spec) in set.exprs.iter().zip(specs) {
+                lint_satisfiable(&set, x, spec, alphabet, &mut warnings);
             }
-        })?;
-        Ok(Compiled {
-            set: LpeSet {
-                enc,
-                groups,
-                leaf_hirs,
-                exprs,
-                opts: opts.clone(),
-            },
-            warnings,
-        })
+        }
+        Ok(Compiled { set, warnings })
     }
 
     /// Number of expressions.
@@ -348,7 +358,7 @@ impl LpeSet {
         self.exprs[i].tree.leaves(&mut leaves);
         leaves
             .into_iter()
-            .map(|l| format!("(?-u){}", self.leaf_hirs[l]))
+            .map(|l| crate::lpe::compile::print_byte_pattern(&self.leaf_hirs[l]))
             .collect()
     }
 
@@ -477,6 +487,65 @@ impl LpeSet {
     }
 }
 
+/// Warns when an expression, or one alternative of a plain one, can match no complete path.
+fn lint_satisfiable(
+    set: &LpeSet,
+    x: &ExprInfo,
+    spec: &LpeSpec,
+    alphabet: &Alphabet,
+    warnings: &mut Vec<Warning>,
+) {
+    // A lint never fails compilation: an oracle over the size limit is skipped.
+    let Ok(oracle) = Oracle::build(set, x, alphabet) else {
+        return;
+    };
+    if !oracle.good(oracle.start) {
+        let selected = if x.light_names.is_some() {
+            " with its light select"
+        } else {
+            ""
+        };
+        warnings.push(Warning {
+            span: None,
+            message: format!(
+                "`{}` can match no complete path over this log's labels{selected}: every \
+                 path is C, then R/T/V events, then exactly one L, O or B",
+                spec.name
+            ),
+        });
+        return;
+    }
+    let PathExpr::Path(Regex::Alt(branches)) = &spec.expr else {
+        return;
+    };
+    for b in branches {
+        let mut low = Lowerer::new(alphabet);
+        let Ok(hir) = low.lower_path(b) else { continue };
+        let Ok(o) = Oracle::from_leaves(
+            &[&hir],
+            &Tree::Leaf(0),
+            None,
+            &spec.name,
+            set.enc,
+            &set.opts,
+            alphabet,
+        ) else {
+            continue;
+        };
+        if !o.good(o.start) {
+            warnings.push(Warning {
+                span: None,
+                message: format!(
+                    "in `{}`, the alternative `{}` can match no complete path over this \
+                     log's labels",
+                    spec.name,
+                    crate::lpe::ast::print_regex(b, crate::lpe::Dialect::VRay)
+                ),
+            });
+        }
+    }
+}
+
 fn build_groups(
     hirs: &[Hir],
     ids: &[usize],
@@ -584,8 +653,8 @@ pub struct Explanation {
 
 /// A DFA of one expression's leaves plus the universe (and light select), with the set of
 /// states from which an accepting completion exists.
-struct Oracle<'s> {
-    set: &'s LpeSet,
+struct Oracle {
+    enc: Encoding,
     dfa: dense::DFA<Vec<u32>>,
     start: StateID,
     /// Formula over local patterns: 0 = universe, 1 = light select (or universe again),
@@ -594,52 +663,55 @@ struct Oracle<'s> {
     good: HashMap<StateID, bool>,
 }
 
-impl<'s> Oracle<'s> {
-    fn build(
-        set: &'s LpeSet,
-        x: &ExprInfo,
-        alphabet: &Alphabet,
-    ) -> Result<Oracle<'s>, CompileError> {
+impl Oracle {
+    fn build(set: &LpeSet, x: &ExprInfo, alphabet: &Alphabet) -> Result<Oracle, CompileError> {
         let mut leaves = Vec::new();
         x.tree.leaves(&mut leaves);
+        let hirs: Vec<&Hir> = leaves.iter().map(|&l| &set.leaf_hirs[l]).collect();
+        let local: HashMap<usize, usize> =
+            leaves.iter().enumerate().map(|(k, &l)| (l, k)).collect();
+        let tree = x.tree.remap(&|l| local[&l]);
+        Oracle::from_leaves(
+            &hirs,
+            &tree,
+            x.light_names.as_deref(),
+            &x.name,
+            set.enc,
+            &set.opts,
+            alphabet,
+        )
+    }
+
+    /// `tree` is over indices into `hirs`.
+    fn from_leaves(
+        hirs: &[&Hir],
+        tree: &Tree,
+        light_names: Option<&[String]>,
+        name: &str,
+        enc: Encoding,
+        opts: &CompileOptions,
+        alphabet: &Alphabet,
+    ) -> Result<Oracle, CompileError> {
         let mut low = Lowerer::new(alphabet);
         let lower = |low: &mut Lowerer, r: &Regex| {
             low.lower_path(r)
                 .map_err(|LowerError::TooComplex| CompileError::TooComplex {
-                    name: x.name.clone(),
+                    name: name.to_string(),
                 })
         };
         let universe = lower(&mut low, &universe_regex())?;
-        let select = match &x.light_names {
+        let select = match light_names {
             Some(names) => lower(&mut low, &light_select_regex(names))?,
             None => universe.clone(),
         };
-        let mut hirs: Vec<&Hir> = vec![&universe, &select];
-        hirs.extend(leaves.iter().map(|&l| &set.leaf_hirs[l]));
-        let dfa = build_dfa(&hirs, set.opts.single_size_limit, &set.opts).map_err(|f| match f {
-            BuildFail::SizeLimit(detail) => CompileError::TooLarge {
-                name: x.name.clone(),
-                limit: set.opts.single_size_limit,
-                detail,
-            },
-            BuildFail::Other(detail) => CompileError::Build {
-                name: x.name.clone(),
-                detail,
-            },
-        })?;
-        let local: HashMap<usize, usize> = leaves
-            .iter()
-            .enumerate()
-            .map(|(k, &l)| (l, k + 2))
-            .collect();
-        let tree = Tree::And(vec![
-            Tree::Leaf(0),
-            Tree::Leaf(1),
-            x.tree.remap(&|l| local[&l]),
-        ]);
+        let mut all: Vec<&Hir> = vec![&universe, &select];
+        all.extend(hirs.iter().copied());
+        let dfa =
+            build_dfa(&all, opts.single_size_limit, opts).map_err(|f| f.into_error(name, opts))?;
+        let tree = Tree::And(vec![Tree::Leaf(0), Tree::Leaf(1), tree.remap(&|l| l + 2)]);
         let start = anchored_start(&dfa);
         let mut o = Oracle {
-            set,
+            enc,
             dfa,
             start,
             tree,
@@ -709,7 +781,7 @@ impl<'s> Oracle<'s> {
     }
 
     fn explain(&self, path: &[Event], alphabet: &Alphabet) -> Explanation {
-        let enc = self.set.enc;
+        let enc = self.enc;
         let mut buf = [0u8; MAX_EVENT_BYTES];
         let mut s = self.start;
         let mut ex = Explanation {
@@ -739,13 +811,16 @@ impl<'s> Oracle<'s> {
 
     /// The events acceptable from state `s` that keep a completion possible.
     fn could_accept(&self, s: StateID, alphabet: &Alphabet) -> Vec<String> {
-        let enc = self.set.enc;
+        let enc = self.enc;
         let mut out: Vec<String> = Vec::new();
         for ty in EventType::ALL {
-            for sc in Scatter::ALL {
-                if !is_valid_kind(ty, sc) {
-                    continue;
-                }
+            // Label descriptions (after the type and scattering) → scattering types.
+            let mut by_labels: Vec<(String, Vec<Scatter>)> = Vec::new();
+            let valid: Vec<Scatter> = Scatter::ALL
+                .into_iter()
+                .filter(|&sc| is_valid_kind(ty, sc))
+                .collect();
+            for &sc in &valid {
                 let s1 = self.dfa.next_state(s, Encoding::code(ty, sc));
                 if !self.good(s1) {
                     continue;
@@ -761,25 +836,41 @@ impl<'s> Oracle<'s> {
                     0
                 };
                 let alts = self.slot_alternatives(s1, a_max, enc.a_width, m_max, enc.m_width);
-                let mut head = String::new();
-                head.push(ty.as_char());
-                if let Some(c) = sc.as_char() {
-                    head.push(c);
-                }
-                for (a, b, c) in alts {
-                    let mut text = format!("<{head}");
+                for (a, b, c) in merge_material_namespace(alts, m_max) {
+                    let mut text = String::new();
                     describe_slot(&mut text, &a, a_max, a_kind, alphabet);
                     describe_slot(&mut text, &b, m_max, LabelKind::Material, alphabet);
-                    describe_slot(&mut text, &c, m_max, LabelKind::Material, alphabet);
-                    text.push('>');
-                    let text = if text == format!("<{head}>") && sc == Scatter::None {
-                        head.clone()
-                    } else {
-                        text
-                    };
-                    if !out.contains(&text) {
-                        out.push(text);
+                    if let Some(c) = c {
+                        describe_slot(&mut text, &c, m_max, LabelKind::Material, alphabet);
                     }
+                    match by_labels.iter_mut().find(|(t, _)| *t == text) {
+                        Some((_, scs)) => {
+                            if !scs.contains(&sc) {
+                                scs.push(sc)
+                            }
+                        }
+                        None => by_labels.push((text, vec![sc])),
+                    }
+                }
+            }
+            for (labels, scs) in by_labels {
+                let t = ty.as_char();
+                let scatter = if scs.len() == valid.len() {
+                    String::new()
+                } else if scs.len() == 1 {
+                    scs[0].as_char().map(String::from).unwrap_or_default()
+                } else {
+                    let letters: String = scs.iter().filter_map(|s| s.as_char()).collect();
+                    format!("[{letters}]")
+                };
+                let text = match (scatter.is_empty(), labels.is_empty()) {
+                    (true, true) => t.to_string(),
+                    (true, false) if ty.has_scatter() => format!("<{t}.{labels}>"),
+                    (true, false) => format!("<{t}{labels}>"),
+                    (false, _) => format!("<{t}{scatter}{labels}>"),
+                };
+                if !out.contains(&text) {
+                    out.push(text);
                 }
             }
         }
@@ -828,6 +919,46 @@ impl<'s> Oracle<'s> {
         }
         groups
     }
+}
+
+/// Slot alternatives with the material and lobe slots merged where they express one
+/// material-namespace label: `(A, X, all)` and `(A, ¬X, X)` together mean "the material or
+/// the lobe label is in X", which `'mX'` says. The third element is `None` when merged.
+#[allow(clippy::type_complexity)]
+fn merge_material_namespace(
+    alts: Vec<(Vec<u32>, Vec<u32>, Vec<u32>)>,
+    m_max: u32,
+) -> Vec<(Vec<u32>, Vec<u32>, Option<Vec<u32>>)> {
+    let all: Vec<u32> = (0..=m_max).collect();
+    let mut used = vec![false; alts.len()];
+    let mut out = Vec::new();
+    let complement =
+        |x: &Vec<u32>| -> Vec<u32> { all.iter().copied().filter(|v| !x.contains(v)).collect() };
+    for i in 0..alts.len() {
+        if used[i] {
+            continue;
+        }
+        let (a, b, c) = &alts[i];
+        // Either this is (A, X, all) or (A, ¬X, X); find the other half.
+        let x = if *c == all { b.clone() } else { c.clone() };
+        if x.len() < all.len() {
+            let want_b = if *c == all { complement(&x) } else { x.clone() };
+            let want_c = if *c == all { x.clone() } else { all.clone() };
+            let valid_self = *c == all || *b == complement(&x);
+            let partner = (0..alts.len()).find(|&j| {
+                !used[j] && j != i && alts[j].0 == *a && alts[j].1 == want_b && alts[j].2 == want_c
+            });
+            if let (true, Some(j)) = (valid_self, partner) {
+                used[i] = true;
+                used[j] = true;
+                out.push((a.clone(), x, None));
+                continue;
+            }
+        }
+        used[i] = true;
+        out.push((a.clone(), b.clone(), Some(c.clone())));
+    }
+    out
 }
 
 /// Appends a label constraint for slot values `vals` (of `0..=max`) to `text`.
@@ -984,7 +1115,14 @@ mod tests {
         let mut ls = spec("lighting_fill", crdl(None));
         ls.lights = Some(vec!["fill".into()]);
         let c2 = LpeSet::compile(&[ls], &a, &CompileOptions::default()).unwrap();
-        assert_eq!(c2.warnings.len(), 1, "unknown light warns");
+        // The unknown light warns, and so does the expression that can now match nothing.
+        assert_eq!(c2.warnings.len(), 2, "{:?}", c2.warnings);
+        assert!(c2.warnings[0].message.contains("no light named `fill`"));
+        assert!(
+            c2.warnings[1]
+                .message
+                .contains("can match no complete path")
+        );
         assert!(!c2.set.matches(paths[0].events())[0]);
         let ex = c2.set.explain(0, paths[0].events(), &a).unwrap();
         assert!(ex.matches_nothing || ex.excluded_by_light_select, "{ex:?}");
@@ -1033,5 +1171,73 @@ mod tests {
         assert_eq!(m[3], vec![false, false, true, false]);
         assert_eq!(m[4], vec![false, false, false, false]);
         assert_eq!(m[5], vec![false, false, false, true]);
+    }
+}
+
+#[cfg(test)]
+mod limit_tests {
+    use super::*;
+    use crate::event::EventString;
+    use crate::lpe::parse::parse;
+
+    fn labelled_alphabet(n: usize) -> Alphabet {
+        let mut a = Alphabet::new();
+        for i in 0..n {
+            a.objects.intern(&format!("i{i}"));
+        }
+        a.lights.intern("key");
+        a
+    }
+
+    fn spec(text: &str) -> LpeSpec {
+        LpeSpec {
+            name: text.into(),
+            expr: parse(text, crate::lpe::Dialect::VRay).unwrap().expr,
+            lights: None,
+        }
+    }
+
+    /// `C.*'i'.*L` for many labels blows up when determinised together; the set falls back
+    /// to smaller groups and still gives every expression's exact answer.
+    #[test]
+    fn size_limit_falls_back_to_smaller_groups() {
+        let a = labelled_alphabet(12);
+        let specs: Vec<LpeSpec> = (0..12).map(|i| spec(&format!("C.*'i{i}'.*L"))).collect();
+        let opts = CompileOptions {
+            group_size_limit: 64 << 10,
+            ..CompileOptions::default()
+        };
+        let c = LpeSet::compile(&specs, &a, &opts).unwrap();
+        assert!(c.set.groups.len() > 1, "expected a split, got one DFA");
+        let mut a2 = a.clone();
+        let path = EventString::parse("C<RD'i3'><RD'i7'><RG><L'key'>", &mut a2).unwrap();
+        let got = c.set.matches(path.events());
+        let want: Vec<bool> = (0..12).map(|i| i == 3 || i == 7).collect();
+        assert_eq!(got, want);
+    }
+
+    #[test]
+    fn a_single_expression_over_the_limit_is_an_error_naming_it() {
+        let a = labelled_alphabet(2);
+        let opts = CompileOptions {
+            single_size_limit: 16 << 10,
+            group_size_limit: 16 << 10,
+            ..CompileOptions::default()
+        };
+        let err = LpeSet::compile(&[spec("C.*'i0'.{20}L")], &a, &opts).unwrap_err();
+        assert!(matches!(err, CompileError::TooLarge { .. }), "{err}");
+        assert!(err.to_string().contains("C.*'i0'.{20}L"), "{err}");
+    }
+
+    #[test]
+    fn huge_nested_repetitions_hit_the_nfa_limit() {
+        let a = labelled_alphabet(1);
+        let err = LpeSet::compile(
+            &[spec("C((((.{256}){256}){256}){256})L")],
+            &a,
+            &CompileOptions::default(),
+        )
+        .unwrap_err();
+        assert!(matches!(err, CompileError::TooLarge { .. }), "{err}");
     }
 }
