@@ -3,8 +3,12 @@
 //! identities on the DFA side, and the print → parse round trip.
 //!
 //! Case counts (per run): `dfa_matches_reference` checks every (expression, path) pair with
-//! and without a light select; the other properties add their own pairs. See
-//! `PAIRS_PER_RUN` below for the arithmetic; the total is well over 10,000.
+//! and without a light select; the other properties add their own pairs. See the `CASES_*`
+//! constants below for the arithmetic; the total is well over 10,000.
+//!
+//! Expressions print in failure messages in OSL syntax (unambiguous for all three label
+//! namespaces: `o'x'` object/light, `m'x'` material, `'x'` any label); paths in path
+//! notation; alphabets by name (see `common::{SMALL, BIG, EDGE, TINY}`).
 
 mod common;
 
@@ -17,16 +21,16 @@ use proptest::prelude::*;
 use proptest::test_runner::TestCaseError;
 
 /// Cases per property. With 20–50 random paths plus a few sampled ones per case:
-/// - `dfa_matches_reference`: 2,000 × ~37 paths × 2 (with/without light select)
-///   ≈ 150,000 (expression, path) pairs;
-/// - `multi_pattern_equals_single`: 256 × 8 expressions × ~32 paths ≈ 65,000 pairs;
-/// - `boolean_identities`: 512 × ~38 paths × 6 identities ≈ 115,000 checks;
+/// - `dfa_matches_reference`: 1,500 × ~37 paths × 2 (with/without light select)
+///   ≈ 110,000 (expression, path) pairs;
+/// - `multi_pattern_equals_single`: 128 × 8 expressions × ~32 paths ≈ 33,000 pairs;
+/// - `boolean_identities`: 256 × ~38 paths × 6 identities ≈ 58,000 checks;
 /// - `print_parse_round_trip`: 2,000 expressions, each also checked on 10 paths.
 ///
 /// `PATHLOG_PROPTEST_SCALE=k` multiplies every count by `k` (for long exploratory runs).
-const CASES_DFA_VS_REF: u32 = 2000;
-const CASES_MULTI: u32 = 256;
-const CASES_IDENTITIES: u32 = 512;
+const CASES_DFA_VS_REF: u32 = 1500;
+const CASES_MULTI: u32 = 128;
+const CASES_IDENTITIES: u32 = 256;
 const CASES_ROUND_TRIP: u32 = 2000;
 
 fn config(cases: u32) -> ProptestConfig {

@@ -775,7 +775,8 @@ mod tests {
     fn spec_examples_through_the_parser() {
         use crate::lpe::ast::Dialect;
         use crate::lpe::parse::parse;
-        let cases: &[(&str, Dialect, &[(&str, bool)])] = &[
+        type Case<'a> = (&'a str, Dialect, &'a [(&'a str, bool)]);
+        let cases: &[Case] = &[
             (
                 "C<RD>L",
                 Dialect::VRay,

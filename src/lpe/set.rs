@@ -508,8 +508,8 @@ fn lint_satisfiable(
         warnings.push(Warning {
             span: None,
             message: format!(
-                "`{}` can match no complete path over this log's labels{selected}: every \
-                 path is C, then R/T/V events, then exactly one L, O or B",
+                "`{}` can match no complete path over this log's labels{selected} (a complete \
+                 path is C, then R/T/V events, then one L, O or B)",
                 spec.name
             ),
         });
