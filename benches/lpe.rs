@@ -160,9 +160,16 @@ fn bench(c: &mut Criterion) {
     let opts = CompileOptions::default();
     let mut g = c.benchmark_group("compile");
     g.sample_size(10);
-    g.bench_function(format!("all_{}_presets", presets::all().len()), |b| {
-        let ps: Vec<LpeSpec> = all.iter().take(presets::all().len()).cloned().collect();
+    let ps: Vec<LpeSpec> = all.iter().take(presets::all().len()).cloned().collect();
+    g.bench_function(format!("all_{}_presets", ps.len()), |b| {
         b.iter(|| black_box(LpeSet::compile(&ps, &a, &opts).expect("compiles")))
+    });
+    let no_lint = CompileOptions {
+        lint: false,
+        ..CompileOptions::default()
+    };
+    g.bench_function(format!("all_{}_presets_no_lint", ps.len()), |b| {
+        b.iter(|| black_box(LpeSet::compile(&ps, &a, &no_lint).expect("compiles")))
     });
     g.finish();
 
@@ -179,6 +186,15 @@ fn bench(c: &mut Criterion) {
         };
         assert_eq!(ps.len(), n);
         let set = LpeSet::compile(&ps, &a, &opts).expect("compiles").set;
+        let stats = set.dfa_stats();
+        eprintln!(
+            "{n} expression(s): {} DFA(s), {} states, {} bytes; corpus {} strings, trie {} nodes",
+            stats.len(),
+            stats.iter().map(|d| d.states).sum::<usize>(),
+            stats.iter().map(|d| d.memory_bytes).sum::<usize>(),
+            paths.len(),
+            nodes.len()
+        );
         let mut g = c.benchmark_group(format!("match_{n}_expr"));
         g.throughput(Throughput::Elements(paths.len() as u64));
         g.sample_size(20);

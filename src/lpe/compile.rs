@@ -670,11 +670,13 @@ pub fn nearest_labels(a: &Alphabet, name: &str) -> String {
     cands.sort_by(|x, y| y.0.total_cmp(&x.0).then_with(|| x.1.cmp(&y.1)));
     cands.truncate(3);
     if cands.is_empty() {
+        let n =
+            |k: usize, one: &str, many: &str| format!("{k} {}", if k == 1 { one } else { many });
         format!(
-            " (the log has {} object labels, {} material labels and {} lights)",
-            a.objects.len(),
-            a.materials.len(),
-            a.lights.len()
+            " (the log has {}, {} and {})",
+            n(a.objects.len(), "object label", "object labels"),
+            n(a.materials.len(), "material label", "material labels"),
+            n(a.lights.len(), "light", "lights")
         )
     } else {
         let list: Vec<String> = cands.into_iter().map(|c| c.1).collect();
@@ -800,17 +802,37 @@ fn write_hir(s: &mut String, hir: &Hir) {
                 let _ = write!(s, "\\x{b:02X}");
             }
         }
-        HirKind::Class(Class::Bytes(c)) => {
-            let ranges = c.ranges();
-            if ranges.len() == 1 && ranges[0].start() == ranges[0].end() {
-                let _ = write!(s, "\\x{:02X}", ranges[0].start());
+        HirKind::Class(c) => {
+            // regex-syntax turns all-ASCII byte classes into Unicode classes: print both
+            // kinds as byte ranges.
+            let ranges: Vec<(u32, u32)> = match c {
+                Class::Bytes(b) => b
+                    .ranges()
+                    .iter()
+                    .map(|r| (u32::from(r.start()), u32::from(r.end())))
+                    .collect(),
+                Class::Unicode(u) => u
+                    .ranges()
+                    .iter()
+                    .map(|r| (u32::from(r.start()), u32::from(r.end())))
+                    .collect(),
+            };
+            let byte = |v: u32| {
+                if v <= 0xFF {
+                    format!("\\x{v:02X}")
+                } else {
+                    format!("\\x{{{v:X}}}")
+                }
+            };
+            if ranges.len() == 1 && ranges[0].0 == ranges[0].1 {
+                s.push_str(&byte(ranges[0].0));
             } else {
                 s.push('[');
-                for r in ranges {
-                    if r.start() == r.end() {
-                        let _ = write!(s, "\\x{:02X}", r.start());
+                for &(lo, hi) in &ranges {
+                    if lo == hi {
+                        s.push_str(&byte(lo));
                     } else {
-                        let _ = write!(s, "\\x{:02X}-\\x{:02X}", r.start(), r.end());
+                        let _ = write!(s, "{}-{}", byte(lo), byte(hi));
                     }
                 }
                 if ranges.is_empty() {
@@ -820,7 +842,6 @@ fn write_hir(s: &mut String, hir: &Hir) {
                 s.push(']');
             }
         }
-        HirKind::Class(Class::Unicode(_)) => s.push_str(&hir.to_string()),
         HirKind::Look(Look::End) => s.push_str("\\z"),
         HirKind::Look(_) => s.push_str(&hir.to_string()),
         HirKind::Repetition(r) => {
@@ -888,6 +909,25 @@ mod print_tests {
             let hir = Lowerer::new(&a).lower_path(&r).unwrap();
             let printed = print_byte_pattern(&hir);
             assert!(printed.is_ascii());
+            // Every byte is written as an escape: no stray literal characters.
+            let stripped = printed
+                .replace("(?-u)", "")
+                .replace("(?:", "")
+                .replace("\\z", "");
+            assert!(
+                stripped
+                    .split("\\x")
+                    .skip(1)
+                    .all(|chunk| chunk.len() >= 2
+                        && chunk[..2].chars().all(|c| c.is_ascii_hexdigit())),
+                "{printed}"
+            );
+            assert!(
+                stripped
+                    .chars()
+                    .all(|c| c.is_ascii_hexdigit() || "\\x[]-|)*+?{},^".contains(c)),
+                "{text}: {printed}"
+            );
             let back = regex_syntax::ParserBuilder::new()
                 .utf8(false)
                 .build()

@@ -180,7 +180,16 @@ pub struct LpeSet {
 /// The DFA states of a partly stepped path, one per DFA of the set.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub struct Cursor {
-    states: Vec<StateID>,
+    /// Inline for up to two DFAs (the common case), so cloning a cursor per trie node does
+    /// not allocate.
+    states: smallvec::SmallVec<[StateID; 2]>,
+}
+
+/// One bit per leaf pattern, inline up to 128 leaves.
+type LeafBits = smallvec::SmallVec<[u64; 2]>;
+
+fn bit(bits: &LeafBits, i: usize) -> bool {
+    bits[i / 64] >> (i % 64) & 1 == 1
 }
 
 fn thompson_config(opts: &CompileOptions) -> thompson::Config {
@@ -405,13 +414,14 @@ impl LpeSet {
     }
 
     /// Which leaf patterns match the path stepped so far, as a bit per leaf.
-    fn leaf_matches(&self, cursor: &Cursor) -> Vec<bool> {
-        let mut leaf = vec![false; self.leaf_hirs.len()];
+    fn leaf_matches(&self, cursor: &Cursor) -> LeafBits {
+        let mut leaf: LeafBits = smallvec::smallvec![0; self.leaf_hirs.len().div_ceil(64)];
         for (g, &s) in self.groups.iter().zip(&cursor.states) {
             let eoi = g.dfa.next_eoi_state(s);
             if g.dfa.is_match_state(eoi) {
                 for i in 0..g.dfa.match_len(eoi) {
-                    leaf[g.leaves[g.dfa.match_pattern(eoi, i).as_usize()]] = true;
+                    let l = g.leaves[g.dfa.match_pattern(eoi, i).as_usize()];
+                    leaf[l / 64] |= 1 << (l % 64);
                 }
             }
         }
@@ -435,7 +445,7 @@ impl LpeSet {
         out.extend(
             self.exprs
                 .iter()
-                .map(|x| x.tree.eval(&|i| leaf[i]) && self.light_ok(x, last)),
+                .map(|x| x.tree.eval(&|i| bit(&leaf, i)) && self.light_ok(x, last)),
         );
     }
 
@@ -474,7 +484,7 @@ impl LpeSet {
             }
             let leaf = self.leaf_matches(&c);
             ex.excluded_by_light_select =
-                x.tree.eval(&|l| leaf[l]) && !self.light_ok(x, path.last());
+                x.tree.eval(&|l| bit(&leaf, l)) && !self.light_ok(x, path.last());
         }
         Ok(ex)
     }
