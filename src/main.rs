@@ -27,8 +27,9 @@ An LPE is a regular expression over events, written camera first: C (camera), R/
 singular, straight), and a terminator L (light), O (emissive object) or B (background). \
 Examples: C<RD>L (direct diffuse), C<R[GS]>.+L (reflections), CR'floor'.+L (indirect \
 light seen on the object labelled floor), (C<RD>L)-(C<RD'cube'>L) (a boolean difference).\n\n\
-Start with `pathlog presets`, then try `pathlog check C<RD>L 'C<RD'\\''floor'\\''><L'\\''key'\\''>'` \
-and `pathlog translate 'C<RD>.*L'`. The language: docs/lpe-language.md.",
+Start with `pathlog presets`, then try (double quotes around paths, since labels use single \
+quotes):\n  pathlog check 'C<RD>L' \"C<RD'floor'><L'key'>\" \"C<RG'floor'><L'key'>\"\n  \
+pathlog translate 'C<RD>.*L'\n\nThe language: docs/lpe-language.md.",
     after_help = "Exit status: 0 success, 1 failure, 2 malformed input (the message shows the column)."
 )]
 struct Cli {
