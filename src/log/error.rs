@@ -1,0 +1,124 @@
+//! Typed errors of reading and writing logs: every one names where in the file it was found.
+
+use std::fmt;
+
+/// What went wrong.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LogErrorKind {
+    /// An I/O error (message of the OS error).
+    Io(String),
+    /// The file does not begin with the pathlog magic.
+    BadMagic,
+    /// A format version this reader does not know.
+    UnknownVersion(u32),
+    /// The file ends before a structure it announces.
+    Truncated { needed: u64, available: u64 },
+    /// A checksum does not match.
+    BadCrc { stored: u32, computed: u32 },
+    /// Counts or lengths that contradict each other or the file size.
+    Inconsistent(String),
+    /// A node id outside the trie.
+    NodeOutOfRange { node: u32, nodes: u32 },
+    /// A pixel id outside the image, or pixels out of order.
+    PixelOutOfRange { pixel: u32, pixels: u32 },
+    /// The header could not be decoded.
+    Header(String),
+    /// Decompression failed.
+    Decompress(String),
+    /// A writer was used wrongly (e.g. an event with a label id outside the tables).
+    Usage(String),
+}
+
+/// An error with its location: the block (if any) and the byte offset in the file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LogError {
+    pub kind: LogErrorKind,
+    /// The block index, when the error is inside a block.
+    pub block: Option<u32>,
+    /// Byte offset in the file where the offending structure begins.
+    pub offset: u64,
+    /// The file, when known.
+    pub path: Option<String>,
+}
+
+impl LogError {
+    pub fn new(kind: LogErrorKind, offset: u64) -> LogError {
+        LogError {
+            kind,
+            block: None,
+            offset,
+            path: None,
+        }
+    }
+
+    pub fn in_block(mut self, block: u32) -> LogError {
+        self.block = Some(block);
+        self
+    }
+
+    pub fn with_path(mut self, path: impl Into<String>) -> LogError {
+        self.path = Some(path.into());
+        self
+    }
+
+    pub fn io(e: &std::io::Error, offset: u64) -> LogError {
+        LogError::new(LogErrorKind::Io(e.to_string()), offset)
+    }
+
+    pub fn inconsistent(msg: impl Into<String>, offset: u64) -> LogError {
+        LogError::new(LogErrorKind::Inconsistent(msg.into()), offset)
+    }
+
+    pub fn usage(msg: impl Into<String>) -> LogError {
+        LogError::new(LogErrorKind::Usage(msg.into()), 0)
+    }
+}
+
+impl fmt::Display for LogErrorKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            LogErrorKind::Io(m) => write!(f, "I/O error: {m}"),
+            LogErrorKind::BadMagic => write!(f, "not a pathlog log (bad magic)"),
+            LogErrorKind::UnknownVersion(v) => {
+                write!(
+                    f,
+                    "unknown log format version {v} (this pathlog reads version 1)"
+                )
+            }
+            LogErrorKind::Truncated { needed, available } => {
+                write!(f, "truncated: {needed} bytes needed, {available} available")
+            }
+            LogErrorKind::BadCrc { stored, computed } => write!(
+                f,
+                "checksum mismatch (stored {stored:08x}, computed {computed:08x}): the data is corrupt"
+            ),
+            LogErrorKind::Inconsistent(m) => write!(f, "inconsistent: {m}"),
+            LogErrorKind::NodeOutOfRange { node, nodes } => {
+                write!(f, "node id {node} outside the trie of {nodes} nodes")
+            }
+            LogErrorKind::PixelOutOfRange { pixel, pixels } => {
+                write!(
+                    f,
+                    "pixel id {pixel} outside the image of {pixels} pixels or out of order"
+                )
+            }
+            LogErrorKind::Header(m) => write!(f, "bad header: {m}"),
+            LogErrorKind::Decompress(m) => write!(f, "decompression failed: {m}"),
+            LogErrorKind::Usage(m) => write!(f, "{m}"),
+        }
+    }
+}
+
+impl fmt::Display for LogError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if let Some(p) = &self.path {
+            write!(f, "{p}: ")?;
+        }
+        match self.block {
+            Some(b) => write!(f, "block {b} at byte {}: {}", self.offset, self.kind),
+            None => write!(f, "at byte {}: {}", self.offset, self.kind),
+        }
+    }
+}
+
+impl std::error::Error for LogError {}

@@ -1,0 +1,421 @@
+//! The path dictionary: a prefix trie of events.
+//!
+//! Node 0 is the root, the empty path; every other node is `(parent, event)`, and a
+//! contribution refers to the node of its whole event string (prefix + terminator).
+//!
+//! While rendering, [`TrieBuilder`] hands out ids in whatever order threads arrive. When the
+//! log is finished, [`TrieBuilder::finish`] renumbers the nodes in depth-first preorder with
+//! children ordered by event, so the final ids depend only on the set of paths — not on the
+//! thread count — and every subtree (every set of paths sharing a prefix) is one contiguous
+//! id range `node..subtree_end(node)`.
+
+use std::collections::HashMap;
+use std::hash::BuildHasher;
+use std::sync::Mutex;
+
+use crate::event::{
+    Alphabet, Event, EventString, EventType, LightId, MaterialId, ObjectId, Scatter, is_valid_kind,
+};
+use crate::log::error::{LogError, LogErrorKind};
+
+/// A trie node id. In a finished log, ids are in depth-first preorder.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
+pub struct NodeId(pub u32);
+
+impl NodeId {
+    /// The root: the empty path.
+    pub const ROOT: NodeId = NodeId(0);
+
+    pub fn index(self) -> usize {
+        self.0 as usize
+    }
+}
+
+const SHARDS: usize = 16;
+
+/// Builds the trie concurrently: any number of threads call [`TrieBuilder::child`].
+pub struct TrieBuilder {
+    shards: Vec<Mutex<HashMap<(u32, Event), u32>>>,
+    nodes: Mutex<Vec<(u32, Event)>>,
+    hasher: std::collections::hash_map::RandomState,
+}
+
+impl Default for TrieBuilder {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    // A panic in another thread while holding the lock leaves consistent data (every
+    // critical section is a single insert), so poisoning is not fatal.
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+impl TrieBuilder {
+    pub fn new() -> TrieBuilder {
+        TrieBuilder {
+            shards: (0..SHARDS).map(|_| Mutex::new(HashMap::new())).collect(),
+            nodes: Mutex::new(vec![(u32::MAX, Event::camera())]),
+            hasher: Default::default(),
+        }
+    }
+
+    /// The child of `parent` by `event`, created if new. Thread-safe.
+    pub fn child(&self, parent: NodeId, event: Event) -> NodeId {
+        let key = (parent.0, event);
+        let shard = &self.shards[(self.hasher.hash_one(key) as usize) % SHARDS];
+        let mut map = lock(shard);
+        if let Some(&id) = map.get(&key) {
+            return NodeId(id);
+        }
+        let id = {
+            let mut nodes = lock(&self.nodes);
+            let id = u32::try_from(nodes.len()).expect("more than 2^32 trie nodes");
+            nodes.push(key);
+            id
+        };
+        map.insert(key, id);
+        NodeId(id)
+    }
+
+    /// The node of a whole event string, created if new.
+    pub fn path(&self, events: &[Event]) -> NodeId {
+        events
+            .iter()
+            .fold(NodeId::ROOT, |node, e| self.child(node, *e))
+    }
+
+    /// Number of nodes so far, the root included.
+    pub fn len(&self) -> usize {
+        lock(&self.nodes).len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() <= 1
+    }
+
+    /// Renumbers in depth-first preorder (children by event order). Returns the finished
+    /// trie and the map from builder ids to final ids.
+    pub fn finish(self) -> (PathTrie, Vec<u32>) {
+        let nodes = self.nodes.into_inner().unwrap_or_else(|e| e.into_inner());
+        let n = nodes.len();
+        let mut children: Vec<Vec<u32>> = vec![Vec::new(); n];
+        for (id, &(parent, _)) in nodes.iter().enumerate().skip(1) {
+            children[parent as usize].push(id as u32);
+        }
+        for c in &mut children {
+            c.sort_unstable_by_key(|&id| nodes[id as usize].1);
+        }
+        let mut perm = vec![u32::MAX; n];
+        let mut parents = Vec::with_capacity(n);
+        let mut events = Vec::with_capacity(n);
+        // Iterative DFS: push children in reverse so the smallest event comes out first.
+        let mut stack = vec![0u32];
+        while let Some(old) = stack.pop() {
+            let new = parents.len() as u32;
+            perm[old as usize] = new;
+            let (p, e) = nodes[old as usize];
+            parents.push(if old == 0 { u32::MAX } else { perm[p as usize] });
+            events.push(e);
+            stack.extend(children[old as usize].iter().rev());
+        }
+        (PathTrie { parents, events }, perm)
+    }
+}
+
+/// A finished trie, numbered in depth-first preorder.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PathTrie {
+    /// `parents[0] == u32::MAX` (the root); otherwise `parents[i] < i`.
+    parents: Vec<u32>,
+    /// `events[0]` is a placeholder for the root.
+    events: Vec<Event>,
+}
+
+impl PathTrie {
+    pub fn len(&self) -> usize {
+        self.parents.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.parents.len() <= 1
+    }
+
+    pub fn parent(&self, n: NodeId) -> Option<NodeId> {
+        match self.parents.get(n.index()) {
+            Some(&p) if p != u32::MAX => Some(NodeId(p)),
+            _ => None,
+        }
+    }
+
+    /// The event of node `n` (`None` for the root).
+    pub fn event(&self, n: NodeId) -> Option<&Event> {
+        if n.0 == 0 {
+            None
+        } else {
+            self.events.get(n.index())
+        }
+    }
+
+    pub fn parents(&self) -> &[u32] {
+        &self.parents
+    }
+
+    /// The events of all nodes (index 0 is the root's placeholder).
+    pub fn events(&self) -> &[Event] {
+        &self.events
+    }
+
+    /// The whole event string of node `n`, camera first.
+    pub fn event_string(&self, n: NodeId) -> EventString {
+        let mut out = Vec::new();
+        let mut cur = n;
+        while let Some(e) = self.event(cur) {
+            out.push(*e);
+            match self.parent(cur) {
+                Some(p) => cur = p,
+                None => break,
+            }
+        }
+        out.reverse();
+        EventString(out)
+    }
+
+    /// For every node, one past the last id of its subtree.
+    pub fn subtree_ends(&self) -> Vec<u32> {
+        let n = self.len();
+        let mut end: Vec<u32> = (1..=n as u32).collect();
+        for i in (1..n).rev() {
+            let p = self.parents[i] as usize;
+            end[p] = end[p].max(end[i]);
+        }
+        end
+    }
+
+    /// Whether node `n` ends a complete path (its event is `L`, `O` or `B`).
+    pub fn is_terminal(&self, n: NodeId) -> bool {
+        self.event(n).is_some_and(|e| e.ty.is_terminator())
+    }
+
+    /// Number of nodes that end a path.
+    pub fn terminal_count(&self) -> usize {
+        (1..self.len())
+            .filter(|&i| self.events[i].ty.is_terminator())
+            .count()
+    }
+
+    /// Column encoding (little-endian): parents `u32 × n`, kinds `u8 × n`
+    /// (`type << 3 | scattering`, 0xFF for the root), then object, material, lobe and light
+    /// slots `u32 × n` each (`id + 1`, 0 = none).
+    pub fn encode(&self) -> Vec<u8> {
+        let n = self.len();
+        let mut out = Vec::with_capacity(n * 21);
+        for &p in &self.parents {
+            out.extend_from_slice(&p.to_le_bytes());
+        }
+        for (i, e) in self.events.iter().enumerate() {
+            out.push(if i == 0 {
+                0xFF
+            } else {
+                ((e.ty as u8) << 3) | e.scatter as u8
+            });
+        }
+        let slot = |v: Option<u32>| v.map_or(0, |x| x + 1).to_le_bytes();
+        for e in &self.events {
+            out.extend_from_slice(&slot(e.object.map(|o| o.0)));
+        }
+        for e in &self.events {
+            out.extend_from_slice(&slot(e.material.map(|m| m.0)));
+        }
+        for e in &self.events {
+            out.extend_from_slice(&slot(e.lobe.map(|m| m.0)));
+        }
+        for e in &self.events {
+            out.extend_from_slice(&slot(e.light.map(|l| l.0)));
+        }
+        out
+    }
+
+    /// Decodes and validates the column encoding: preorder structure (every node's parent is
+    /// on the path from the root to the node before it), valid events, label ids inside the
+    /// alphabet's tables. `offset` is the section's file offset, for errors.
+    pub fn decode(b: &[u8], alphabet: &Alphabet, offset: u64) -> Result<PathTrie, LogError> {
+        if b.len() % 21 != 0 || b.is_empty() {
+            return Err(LogError::inconsistent(
+                format!("trie section of {} bytes is not 21 bytes per node", b.len()),
+                offset,
+            ));
+        }
+        let n = b.len() / 21;
+        let u32s = |start: usize, i: usize| {
+            u32::from_le_bytes(b[start + 4 * i..start + 4 * i + 4].try_into().expect("4"))
+        };
+        let kinds = 4 * n;
+        let objs = 5 * n;
+        let mats = 9 * n;
+        let lobes = 13 * n;
+        let lights = 17 * n;
+        let mut parents = Vec::with_capacity(n);
+        let mut events = Vec::with_capacity(n);
+        let mut path: Vec<u32> = Vec::new(); // root-to-previous-node chain
+        let bad =
+            |i: usize, m: String| LogError::inconsistent(format!("trie node {i}: {m}"), offset);
+        for i in 0..n {
+            let p = u32s(0, i);
+            let kind = b[kinds + i];
+            if i == 0 {
+                if p != u32::MAX || kind != 0xFF {
+                    return Err(bad(0, "the root must have no parent and kind 0xFF".into()));
+                }
+                parents.push(p);
+                events.push(Event::camera());
+                path.push(0);
+                continue;
+            }
+            while path.last().is_some_and(|&top| top != p) {
+                path.pop();
+            }
+            if path.is_empty() {
+                return Err(LogError::new(
+                    LogErrorKind::Inconsistent(format!(
+                        "trie node {i}: parent {p} is not an ancestor of the previous node \
+                         (not depth-first preorder)"
+                    )),
+                    offset,
+                ));
+            }
+            path.push(i as u32);
+            let ty = EventType::ALL
+                .get(usize::from(kind >> 3))
+                .copied()
+                .ok_or_else(|| bad(i, format!("unknown event kind {kind:#x}")))?;
+            let scatter = Scatter::ALL
+                .get(usize::from(kind & 7))
+                .copied()
+                .ok_or_else(|| bad(i, format!("unknown event kind {kind:#x}")))?;
+            if !is_valid_kind(ty, scatter) {
+                return Err(bad(i, format!("invalid event kind {kind:#x}")));
+            }
+            let label = |start: usize, len: usize, what: &str| -> Result<Option<u32>, LogError> {
+                match u32s(start, i) {
+                    0 => Ok(None),
+                    v if (v as usize) <= len => Ok(Some(v - 1)),
+                    v => Err(bad(
+                        i,
+                        format!("{what} id {} outside the table of {len}", v - 1),
+                    )),
+                }
+            };
+            let e = Event {
+                ty,
+                scatter,
+                object: label(objs, alphabet.objects.len(), "object label")?.map(ObjectId),
+                material: label(mats, alphabet.materials.len(), "material label")?.map(MaterialId),
+                lobe: label(lobes, alphabet.materials.len(), "lobe label")?.map(MaterialId),
+                light: label(lights, alphabet.lights.len(), "light")?.map(LightId),
+            };
+            e.validate().map_err(|m| bad(i, m))?;
+            parents.push(p);
+            events.push(e);
+        }
+        Ok(PathTrie { parents, events })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paths(a: &mut Alphabet) -> Vec<EventString> {
+        [
+            "C<RD'floor'><L'key'>",
+            "C<RD'floor'><RG'wall'>B",
+            "C<L'key'>",
+            "C<RD'floor'><L'fill'>",
+            "CB",
+            "C<TS'glass''mglass'><TS'glass''mglass'><L'key'>",
+        ]
+        .iter()
+        .map(|p| EventString::parse(p, a).unwrap())
+        .collect()
+    }
+
+    #[test]
+    fn preorder_is_independent_of_insertion_order() {
+        let mut a = Alphabet::new();
+        let ps = paths(&mut a);
+        let build = |order: &[usize]| {
+            let t = TrieBuilder::new();
+            let ids: Vec<NodeId> = order.iter().map(|&i| t.path(ps[i].events())).collect();
+            let (trie, perm) = t.finish();
+            let finals: Vec<(usize, u32)> = order
+                .iter()
+                .zip(ids)
+                .map(|(&i, id)| (i, perm[id.index()]))
+                .collect();
+            (trie, finals)
+        };
+        let (t1, f1) = build(&[0, 1, 2, 3, 4, 5]);
+        let (t2, f2) = build(&[5, 3, 1, 4, 0, 2]);
+        assert_eq!(t1, t2);
+        for (i, id) in f1 {
+            assert_eq!(f2.iter().find(|x| x.0 == i).unwrap().1, id);
+            assert_eq!(t1.event_string(NodeId(id)), ps[i]);
+        }
+        // Preorder: parents before children, subtrees contiguous.
+        let ends = t1.subtree_ends();
+        for i in 1..t1.len() {
+            let p = t1.parents()[i] as usize;
+            assert!(p < i);
+            assert!(ends[i] <= ends[p]);
+        }
+        assert_eq!(ends[0] as usize, t1.len());
+        assert_eq!(t1.terminal_count(), 6);
+    }
+
+    #[test]
+    fn encode_decode_round_trip_and_validation() {
+        let mut a = Alphabet::new();
+        let ps = paths(&mut a);
+        let t = TrieBuilder::new();
+        for p in &ps {
+            t.path(p.events());
+        }
+        let (trie, _) = t.finish();
+        let bytes = trie.encode();
+        assert_eq!(PathTrie::decode(&bytes, &a, 0).unwrap(), trie);
+        // A label id outside the tables.
+        let mut small = a.clone();
+        small.lights = Default::default();
+        assert!(PathTrie::decode(&bytes, &small, 0).is_err());
+        // Not preorder: point node 2's parent at a later node.
+        let mut broken = bytes.clone();
+        broken[8..12].copy_from_slice(&5u32.to_le_bytes());
+        assert!(PathTrie::decode(&broken, &a, 0).is_err());
+        assert!(PathTrie::decode(&bytes[..bytes.len() - 1], &a, 0).is_err());
+    }
+
+    #[test]
+    fn concurrent_insertion_gives_one_node_per_path() {
+        let mut a = Alphabet::new();
+        let ps = paths(&mut a);
+        let t = TrieBuilder::new();
+        std::thread::scope(|s| {
+            for k in 0..4 {
+                let (t, ps) = (&t, &ps);
+                s.spawn(move || {
+                    for r in 0..200 {
+                        t.path(ps[(k + r) % ps.len()].events());
+                    }
+                });
+            }
+        });
+        let (trie, _) = t.finish();
+        let single = TrieBuilder::new();
+        for p in &ps {
+            single.path(p.events());
+        }
+        assert_eq!(trie, single.finish().0);
+    }
+}
