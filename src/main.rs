@@ -9,6 +9,10 @@ use serde::Serialize;
 
 use pathlog::diag::{ParseError, Warning};
 use pathlog::event::{Alphabet, EventString};
+use pathlog::log::format::{BlockIndexEntry, LogCounts};
+use pathlog::log::{
+    BlockCodec, ColourCodec, LogError, LogErrorKind, LogMode, LogReader, RenderInfo, ValuePolicy,
+};
 use pathlog::lpe::{self, CompileOptions, Dialect, LpeSet, LpeSpec, presets};
 
 /// Exit status for malformed input (expression, path, preset name).
@@ -69,6 +73,37 @@ Without a log, the alphabet is made of the labels the expression itself names.",
     Translate(TranslateArgs),
     /// List every preset: name, expression, what it captures.
     Presets(PresetsArgs),
+    /// Describe a log: header, counts, bytes per column, label tables, value warnings.
+    #[command(
+        long_about = "Describe a path log without decoding its blocks: the render it came from \
+(image size, samples per pixel and the sample range in this log, scene path and hash, max \
+depth, seed, filter, crop window, other settings), how it is stored (aggregated or samples \
+mode, f32 or f16 colours, raw or zstd blocks, the value policy), its counts (pixels, \
+entries, contributions, samples, distinct paths, trie nodes, blocks), the bytes of each \
+block column (pixels, nodes, colours, samples, f16 escapes) decoded and as stored, the \
+bytes per entry before and after compression, the file size, and the label tables.\n\n\
+Non-finite (NaN/inf), negative and dropped contributions are counted by the writer; when \
+any are present a warning line says so.\n\n\
+The file's structure is checked on opening (footer, header, trie, index, block headers); \
+block payloads are not. Use `pathlog verify` for that.",
+        after_help = "Examples:\n  pathlog info frame.plog\n  pathlog info --labels frame.plog\n  \
+pathlog info --json frame.plog | jq .counts\n\n\
+Exit status: 0 success, 1 the log cannot be read, 2 malformed command line."
+    )]
+    Info(InfoArgs),
+    /// Check every block of a log: checksums, contents, counts; report what is damaged.
+    #[command(
+        long_about = "Check a path log completely: the structure (footer, header, trie, index, \
+every block header), then every block's payload, decoded in parallel (checksum, pixel and \
+node ids, entry order), and the header's counts against what the blocks hold.\n\n\
+Prints `ok: N blocks, M entries` and exits 0 if the log is intact. Otherwise lists every \
+problem with the block and byte offset where it was found and exits 1. If the log cannot \
+even be opened (a truncated file, a damaged index or footer), it is salvaged: the blocks \
+that are still intact are listed with their pixel ranges, and the number of pixels lost.",
+        after_help = "Examples:\n  pathlog verify frame.plog\n  pathlog verify --json frame.plog\n\n\
+Exit status: 0 intact, 1 damaged or unreadable, 2 malformed command line."
+    )]
+    Verify(VerifyArgs),
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -133,6 +168,29 @@ struct TranslateArgs {
 }
 
 #[derive(Args)]
+struct InfoArgs {
+    /// The log file.
+    #[arg(value_name = "LOG")]
+    log: std::path::PathBuf,
+    /// List every label name (text mode shows the first 20 of each table).
+    #[arg(long)]
+    labels: bool,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct VerifyArgs {
+    /// The log file.
+    #[arg(value_name = "LOG")]
+    log: std::path::PathBuf,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
 struct PresetsArgs {
     /// Print JSON instead of text.
     #[arg(long)]
@@ -167,6 +225,8 @@ fn main() -> ExitCode {
         Command::Check(a) => run_check(a),
         Command::Translate(a) => run_translate(a),
         Command::Presets(a) => run_presets(a),
+        Command::Info(a) => run_info(a),
+        Command::Verify(a) => run_verify(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -487,4 +547,535 @@ fn run_presets(a: PresetsArgs) -> Result<(), Failure> {
          `--preset indirect_all_but_objects:floor,wall`."
     );
     Ok(())
+}
+
+// ---------------------------------------------------------------------------------------
+// info and verify
+
+/// Label names shown per table by `info` in text mode without `--labels`.
+const INFO_LABELS_SHOWN: usize = 20;
+
+const SEGMENT_NAMES: [&str; 5] = ["pixels", "nodes", "colours", "samples", "escapes"];
+
+fn log_failure(e: &LogError) -> Failure {
+    Failure {
+        message: format!("error: {e}"),
+        bad_input: false,
+    }
+}
+
+fn mode_name(m: LogMode) -> &'static str {
+    match m {
+        LogMode::Aggregated => "aggregated",
+        LogMode::Samples => "samples",
+    }
+}
+
+fn colour_name(c: ColourCodec) -> &'static str {
+    match c {
+        ColourCodec::F32 => "f32",
+        ColourCodec::F16 => "f16",
+    }
+}
+
+fn codec_name(c: BlockCodec) -> String {
+    match c {
+        BlockCodec::Raw => "raw".into(),
+        BlockCodec::Zstd(level) => format!("zstd level {level}"),
+    }
+}
+
+fn policy_name(p: ValuePolicy) -> &'static str {
+    match p {
+        ValuePolicy::Keep => "keep",
+        ValuePolicy::DropAndCount => "drop-and-count",
+    }
+}
+
+fn error_kind_name(k: &LogErrorKind) -> &'static str {
+    match k {
+        LogErrorKind::Io(_) => "io",
+        LogErrorKind::BadMagic => "bad_magic",
+        LogErrorKind::UnknownVersion(_) => "unknown_version",
+        LogErrorKind::Truncated { .. } => "truncated",
+        LogErrorKind::BadCrc { .. } => "bad_crc",
+        LogErrorKind::Inconsistent(_) => "inconsistent",
+        LogErrorKind::NodeOutOfRange { .. } => "node_out_of_range",
+        LogErrorKind::PixelOutOfRange { .. } => "pixel_out_of_range",
+        LogErrorKind::Header(_) => "header",
+        LogErrorKind::Decompress(_) => "decompress",
+        LogErrorKind::Usage(_) => "usage",
+    }
+}
+
+/// The value warnings of a log's counts, in words.
+fn value_warnings(c: &LogCounts) -> Vec<String> {
+    let mut out = Vec::new();
+    let plural = |n: u64| {
+        if n == 1 {
+            "contribution was"
+        } else {
+            "contributions were"
+        }
+    };
+    if c.nonfinite > 0 {
+        out.push(format!("{} {} NaN/inf", c.nonfinite, plural(c.nonfinite)));
+    }
+    if c.negative > 0 {
+        out.push(format!("{} {} negative", c.negative, plural(c.negative)));
+    }
+    if c.dropped > 0 {
+        out.push(format!(
+            "{} {} dropped (policy drop-and-count): the log's images leave them out",
+            c.dropped,
+            plural(c.dropped)
+        ));
+    }
+    out
+}
+
+#[derive(Serialize)]
+struct CodecJson {
+    name: &'static str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    level: Option<i32>,
+}
+
+#[derive(Serialize)]
+struct SegmentJson {
+    name: &'static str,
+    raw: u64,
+    stored: u64,
+}
+
+#[derive(Serialize)]
+struct LabelTableJson<'a> {
+    count: usize,
+    names: &'a [String],
+}
+
+#[derive(Serialize)]
+struct LabelsJson<'a> {
+    objects: LabelTableJson<'a>,
+    materials: LabelTableJson<'a>,
+    lights: LabelTableJson<'a>,
+}
+
+#[derive(Serialize)]
+struct BytesPerEntryJson {
+    raw: Option<f64>,
+    stored: Option<f64>,
+    file: Option<f64>,
+}
+
+#[derive(Serialize)]
+struct InfoJson<'a> {
+    path: String,
+    file_size: u64,
+    format_version: u32,
+    render: &'a RenderInfo,
+    mode: &'static str,
+    colour: &'static str,
+    codec: CodecJson,
+    policy: &'static str,
+    counts: &'a LogCounts,
+    segments: Vec<SegmentJson>,
+    total_raw: u64,
+    total_stored: u64,
+    bytes_per_entry: BytesPerEntryJson,
+    f16_escapes: u64,
+    labels: LabelsJson<'a>,
+    warnings: Vec<String>,
+}
+
+fn per_entry(bytes: u64, entries: u64) -> Option<f64> {
+    (entries > 0).then(|| bytes as f64 / entries as f64)
+}
+
+fn run_info(a: InfoArgs) -> Result<(), Failure> {
+    let reader = LogReader::open(&a.log).map_err(|e| {
+        let mut f = log_failure(&e);
+        f.message
+            .push_str("\n(run `pathlog verify` on it for a full report)");
+        f
+    })?;
+    let h = reader.header();
+    let info = &h.info;
+    let c = &h.counts;
+    let sizes = reader.segment_sizes();
+    let total_raw: u64 = sizes.raw.iter().sum();
+    let total_stored: u64 = sizes.stored.iter().sum();
+    let escapes: u64 = reader
+        .block_headers()
+        .iter()
+        .map(|b| u64::from(b.n_escapes))
+        .sum();
+    let warnings = value_warnings(c);
+    let mut out = std::io::stdout().lock();
+    if a.json {
+        let labels = &h.labels;
+        fn table(names: &[String]) -> LabelTableJson<'_> {
+            LabelTableJson {
+                count: names.len(),
+                names,
+            }
+        }
+        let report = InfoJson {
+            path: a.log.display().to_string(),
+            file_size: reader.file_len(),
+            format_version: pathlog::log::format::VERSION,
+            render: info,
+            mode: mode_name(h.mode),
+            colour: colour_name(h.colour),
+            codec: match h.codec {
+                BlockCodec::Raw => CodecJson {
+                    name: "raw",
+                    level: None,
+                },
+                BlockCodec::Zstd(l) => CodecJson {
+                    name: "zstd",
+                    level: Some(l),
+                },
+            },
+            policy: policy_name(h.policy),
+            counts: c,
+            segments: SEGMENT_NAMES
+                .iter()
+                .enumerate()
+                .map(|(i, &name)| SegmentJson {
+                    name,
+                    raw: sizes.raw[i],
+                    stored: sizes.stored[i],
+                })
+                .collect(),
+            total_raw,
+            total_stored,
+            bytes_per_entry: BytesPerEntryJson {
+                raw: per_entry(total_raw, c.entries),
+                stored: per_entry(total_stored, c.entries),
+                file: per_entry(reader.file_len(), c.entries),
+            },
+            f16_escapes: escapes,
+            labels: LabelsJson {
+                objects: table(&labels.objects),
+                materials: table(&labels.materials),
+                lights: table(&labels.lights),
+            },
+            warnings,
+        };
+        let _ = writeln!(
+            out,
+            "{}",
+            serde_json::to_string_pretty(&report).expect("serialisable")
+        );
+        return Ok(());
+    }
+    let _ = writeln!(out, "log:        {}", a.log.display());
+    let _ = writeln!(
+        out,
+        "file:       {} bytes, format version {}",
+        reader.file_len(),
+        pathlog::log::format::VERSION
+    );
+    let crop = match info.crop {
+        Some((x0, y0, x1, y1)) => format!(", crop ({x0}, {y0})–({x1}, {y1}) (exclusive ends)"),
+        None => String::new(),
+    };
+    let _ = writeln!(out, "image:      {} × {}{crop}", info.width, info.height);
+    let _ = writeln!(
+        out,
+        "samples:    {} per pixel; this log holds sample indices [{}, {})",
+        info.spp, info.sample_range.0, info.sample_range.1
+    );
+    let _ = writeln!(
+        out,
+        "scene:      {}{}",
+        if info.scene_path.is_empty() {
+            "(not given)"
+        } else {
+            &info.scene_path
+        },
+        if info.scene_hash.is_empty() {
+            String::new()
+        } else {
+            format!(" (hash {})", info.scene_hash)
+        }
+    );
+    let depth = if info.max_depth < 0 {
+        "unbounded".to_string()
+    } else {
+        info.max_depth.to_string()
+    };
+    let _ = writeln!(
+        out,
+        "settings:   max depth {depth}, seed {}, filter {}",
+        info.seed,
+        if info.filter.is_empty() {
+            "(not given)"
+        } else {
+            &info.filter
+        }
+    );
+    for (k, v) in &info.extra {
+        let _ = writeln!(out, "            {k} = {v}");
+    }
+    if !info.software.is_empty() {
+        let _ = writeln!(out, "written by: {}", info.software);
+    }
+    let _ = writeln!(
+        out,
+        "storage:    {} mode, {} colours{}, {} blocks, value policy {}",
+        mode_name(h.mode),
+        colour_name(h.colour),
+        if h.colour == ColourCodec::F16 {
+            format!(" ({escapes} entries escaped as exact f32)")
+        } else {
+            String::new()
+        },
+        codec_name(h.codec),
+        policy_name(h.policy)
+    );
+    let _ = writeln!(out, "counts:");
+    for (name, v) in [
+        ("pixels", c.pixels),
+        ("entries", c.entries),
+        ("contributions", c.contributions),
+        ("samples", c.samples),
+        ("distinct paths", c.distinct_paths),
+        ("trie nodes", c.trie_nodes),
+        ("blocks", c.blocks),
+        ("non-finite", c.nonfinite),
+        ("negative", c.negative),
+        ("dropped", c.dropped),
+    ] {
+        let _ = writeln!(out, "  {name:<15} {v:>14}");
+    }
+    let _ = writeln!(
+        out,
+        "{:<12} {:>14} {:>14} {:>7}",
+        "bytes:", "decoded", "stored", "ratio"
+    );
+    let ratio = |raw: u64, stored: u64| {
+        if stored == 0 {
+            "-".to_string()
+        } else {
+            format!("{:.2}", raw as f64 / stored as f64)
+        }
+    };
+    for (i, name) in SEGMENT_NAMES.iter().enumerate() {
+        let _ = writeln!(
+            out,
+            "  {name:<10} {:>14} {:>14} {:>7}",
+            sizes.raw[i],
+            sizes.stored[i],
+            ratio(sizes.raw[i], sizes.stored[i])
+        );
+    }
+    let _ = writeln!(
+        out,
+        "  {:<10} {total_raw:>14} {total_stored:>14} {:>7}",
+        "total",
+        ratio(total_raw, total_stored)
+    );
+    let fmt_per = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.2}"));
+    let _ = writeln!(
+        out,
+        "bytes per entry: {} decoded, {} stored ({} for the whole file)",
+        fmt_per(per_entry(total_raw, c.entries)),
+        fmt_per(per_entry(total_stored, c.entries)),
+        fmt_per(per_entry(reader.file_len(), c.entries))
+    );
+    let _ = writeln!(out, "labels:");
+    for (kind, names) in [
+        ("objects", &h.labels.objects),
+        ("materials", &h.labels.materials),
+        ("lights", &h.labels.lights),
+    ] {
+        let shown = if a.labels {
+            names.len()
+        } else {
+            names.len().min(INFO_LABELS_SHOWN)
+        };
+        let mut line = names[..shown].join(", ");
+        if shown < names.len() {
+            line.push_str(&format!(
+                ", … ({} more; --labels lists all)",
+                names.len() - shown
+            ));
+        }
+        let _ = writeln!(out, "  {kind} ({}): {line}", names.len());
+    }
+    for w in &warnings {
+        let _ = writeln!(out, "warning: {w}");
+    }
+    Ok(())
+}
+
+#[derive(Serialize)]
+struct ProblemJson {
+    block: Option<u32>,
+    offset: u64,
+    kind: &'static str,
+    message: String,
+}
+
+impl From<&LogError> for ProblemJson {
+    fn from(e: &LogError) -> Self {
+        ProblemJson {
+            block: e.block,
+            offset: e.offset,
+            kind: error_kind_name(&e.kind),
+            message: e.kind.to_string(),
+        }
+    }
+}
+
+#[derive(Serialize)]
+struct DamageJson {
+    offset: u64,
+    why: String,
+}
+
+#[derive(Serialize)]
+struct SalvageJson {
+    intact_blocks: usize,
+    blocks: Vec<BlockIndexEntry>,
+    damaged: Vec<DamageJson>,
+    footer_ok: bool,
+    missing_pixels: u64,
+    pixels: u64,
+}
+
+#[derive(Serialize)]
+struct VerifyJson {
+    path: String,
+    ok: bool,
+    blocks_checked: usize,
+    entries: u64,
+    problems: Vec<ProblemJson>,
+    open_error: Option<ProblemJson>,
+    salvage: Option<SalvageJson>,
+    salvage_error: Option<ProblemJson>,
+}
+
+/// One problem as a line: where, then what (the file is named once, above).
+fn problem_line(e: &LogError) -> String {
+    match e.block {
+        Some(b) => format!("block {b} at byte {}: {}", e.offset, e.kind),
+        None => format!("at byte {}: {}", e.offset, e.kind),
+    }
+}
+
+fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
+    let shown = a.log.display().to_string();
+    let mut report = VerifyJson {
+        path: shown.clone(),
+        ok: false,
+        blocks_checked: 0,
+        entries: 0,
+        problems: Vec::new(),
+        open_error: None,
+        salvage: None,
+        salvage_error: None,
+    };
+    let mut text = Vec::new();
+    match LogReader::open(&a.log) {
+        Ok(reader) => {
+            let v = reader.verify();
+            report.ok = v.ok;
+            report.blocks_checked = v.blocks_checked;
+            report.entries = v.entries;
+            report.problems = v.problems.iter().map(ProblemJson::from).collect();
+            if v.ok {
+                text.push(format!(
+                    "ok: {} blocks, {} entries",
+                    v.blocks_checked, v.entries
+                ));
+            } else {
+                text.push(format!(
+                    "FAILED: {shown}: {} problem{} in {} blocks",
+                    v.problems.len(),
+                    if v.problems.len() == 1 { "" } else { "s" },
+                    v.blocks_checked
+                ));
+                for p in &v.problems {
+                    text.push(format!("  {}", problem_line(p)));
+                }
+            }
+        }
+        Err(e) => {
+            if matches!(e.kind, LogErrorKind::Io(_)) {
+                return Err(log_failure(&e));
+            }
+            report.open_error = Some(ProblemJson::from(&e));
+            text.push(format!("FAILED: {shown}: {}", problem_line(&e)));
+            match LogReader::open_salvage(&a.log) {
+                Ok((reader, s)) => {
+                    let pixels = reader.header().counts.pixels;
+                    text.push(format!(
+                        "salvage: {} intact block{}, footer and index {}",
+                        s.intact_blocks,
+                        if s.intact_blocks == 1 { "" } else { "s" },
+                        if s.footer_ok {
+                            "intact"
+                        } else {
+                            "missing or damaged"
+                        }
+                    ));
+                    for (b, h) in reader.blocks().iter().zip(reader.block_headers()) {
+                        text.push(format!(
+                            "  intact: block {} at byte {}: pixels {}..={} ({} pixels, {} \
+                             entries)",
+                            h.index, b.offset, b.first_pixel, b.last_pixel, b.n_pixels, b.n_entries
+                        ));
+                    }
+                    for (off, why) in &s.damaged {
+                        text.push(format!("  damaged: at byte {off}: {why}"));
+                    }
+                    text.push(format!("missing pixels: {} of {pixels}", s.missing_pixels));
+                    report.blocks_checked = s.intact_blocks + s.damaged.len();
+                    report.entries = reader.blocks().iter().map(|b| b.n_entries).sum();
+                    report.salvage = Some(SalvageJson {
+                        intact_blocks: s.intact_blocks,
+                        blocks: reader.blocks().to_vec(),
+                        damaged: s
+                            .damaged
+                            .iter()
+                            .map(|(offset, why)| DamageJson {
+                                offset: *offset,
+                                why: why.clone(),
+                            })
+                            .collect(),
+                        footer_ok: s.footer_ok,
+                        missing_pixels: s.missing_pixels,
+                        pixels,
+                    });
+                }
+                Err(e) => {
+                    text.push(format!("salvage impossible: {}", problem_line(&e)));
+                    report.salvage_error = Some(ProblemJson::from(&e));
+                }
+            }
+        }
+    }
+    let mut out = std::io::stdout().lock();
+    if a.json {
+        let _ = writeln!(
+            out,
+            "{}",
+            serde_json::to_string_pretty(&report).expect("serialisable")
+        );
+    } else {
+        for line in &text {
+            let _ = writeln!(out, "{line}");
+        }
+    }
+    if report.ok {
+        Ok(())
+    } else {
+        Err(Failure {
+            message: format!("error: {shown} is damaged"),
+            bad_input: false,
+        })
+    }
 }

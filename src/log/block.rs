@@ -382,6 +382,27 @@ pub struct BlockView<'a> {
     pub sizes: SegmentSizes,
 }
 
+thread_local! {
+    /// One zstd decompression context per thread: creating one costs ~20 µs, more than
+    /// decoding a small segment.
+    static DECOMPRESSOR: std::cell::RefCell<Option<zstd::bulk::Decompressor<'static>>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// Decompresses one zstd frame of at most `capacity` bytes with this thread's context.
+fn zstd_decompress(src: &[u8], capacity: usize) -> std::io::Result<Vec<u8>> {
+    DECOMPRESSOR.with(|cell| {
+        let mut slot = cell.borrow_mut();
+        if slot.is_none() {
+            *slot = Some(zstd::bulk::Decompressor::new()?);
+        }
+        match slot.as_mut() {
+            Some(d) => d.decompress(src, capacity),
+            None => zstd::bulk::decompress(src, capacity),
+        }
+    })
+}
+
 fn pod_column<'a, T: bytemuck::Pod>(bytes: Cow<'a, [u8]>) -> Cow<'a, [T]> {
     match bytes {
         Cow::Borrowed(b) => match bytemuck::try_cast_slice(b) {
@@ -509,7 +530,7 @@ impl<'a> BlockView<'a> {
                         raw_len[i]
                     )));
                 }
-                let out = zstd::bulk::decompress(stored, raw_len[i] as usize)
+                let out = zstd_decompress(stored, raw_len[i] as usize)
                     .map_err(|e| err(LogErrorKind::Decompress(e.to_string())))?;
                 if out.len() as u64 != raw_len[i] {
                     return Err(inconsistent(format!(
@@ -629,15 +650,22 @@ impl<'a> BlockView<'a> {
         })
     }
 
-    /// Checks what decoding does not (it costs a pass): entries of each pixel strictly
-    /// increasing by (node, sample).
+    /// Checks what decoding does not (it costs a pass): entries of each pixel sorted by
+    /// (node, sample) — strictly increasing node ids in aggregated mode.
     pub fn check_sorted(&self) -> Result<(), String> {
         for p in &self.pixels {
             let (s, e) = (p.start as usize, (p.start + p.len) as usize);
             for i in s + 1..e {
                 let a = (self.node(i - 1), self.sample(i - 1));
                 let b = (self.node(i), self.sample(i));
-                if a >= b {
+                // Aggregated: one entry per node. Samples: a node may repeat within one
+                // sample (e.g. light sampling and a BSDF hit on the same light).
+                let out_of_order = if self.samples.is_some() {
+                    a > b
+                } else {
+                    a >= b
+                };
+                if out_of_order {
                     return Err(format!(
                         "pixel {}: entries not sorted by node id at entry {i}",
                         p.pixel.0

@@ -181,19 +181,11 @@ impl LogHeader {
             .expect("a header always encodes")
     }
 
-    /// Decodes a header of `bytes.len()` bytes; the decoder may not claim more memory than
-    /// that (a forged length cannot make it allocate gigabytes).
+    /// Decodes a header section's bytes (at file offset `offset`, for errors). Allocation
+    /// is bounded by a small multiple of `bytes.len()`: a forged length cannot make it
+    /// allocate gigabytes.
     pub fn decode(bytes: &[u8], offset: u64) -> Result<LogHeader, LogError> {
-        let cfg = bincode::config::standard().with_limit::<{ 1 << 30 }>();
-        let (h, used): (LogHeader, usize) = bincode::serde::decode_from_slice(bytes, cfg)
-            .map_err(|e| LogError::new(LogErrorKind::Header(e.to_string()), offset))?;
-        if used != bytes.len() {
-            return Err(LogError::inconsistent(
-                format!("header has {} trailing bytes", bytes.len() - used),
-                offset,
-            ));
-        }
-        Ok(h)
+        crate::log::reader::decode_header(bytes, offset)
     }
 }
 

@@ -17,11 +17,15 @@
 pub mod block;
 pub mod error;
 pub mod format;
+pub mod reader;
 pub mod trie;
+pub mod writer;
 
 pub use error::{LogError, LogErrorKind};
 pub use format::{BlockCodec, ColourCodec, LogHeader, LogMode, RenderInfo, ValuePolicy};
+pub use reader::{LogReader, SalvageReport, VerifyReport};
 pub use trie::{NodeId, PathTrie, TrieBuilder};
+pub use writer::{LogSummary, LogWriter, WriterOptions};
 
 /// A pixel's id: `y * width + x`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]

@@ -1,0 +1,927 @@
+//! Writing a log: [`LogWriter`], the API a renderer writes through — the bundled tracer and
+//! any third-party renderer alike.
+//!
+//! # How a renderer uses it
+//!
+//! 1. Build the label tables (an [`Alphabet`]: object, material and light names) and the
+//!    [`RenderInfo`], then [`LogWriter::create`] the log.
+//! 2. While tracing, extend each path one event at a time with
+//!    [`writer.trie().child(parent, event)`](TrieBuilder::child), starting from
+//!    [`NodeId::ROOT`] (the first event is usually [`Event::camera`]). The trie is shared by
+//!    all threads; a node is created the first time any thread asks for it.
+//! 3. Per tile (or row range), on its own thread, fill a [`BlockBuilder`] from
+//!    [`LogWriter::new_block`]: [`BlockBuilder::add`] for every contribution (pixel, the node of
+//!    its whole event string, sample index, RGB), [`BlockBuilder::add_samples`] for the
+//!    pixel's sample count. Then [`LogWriter::submit`] it. Tiles may arrive in any order, from
+//!    any number of threads; each pixel belongs to exactly one block.
+//! 4. [`LogWriter::finish`] writes the log and returns a [`LogSummary`];
+//!    [`LogWriter::abort`] (or dropping the writer) throws everything away.
+//!
+//! # Guarantees
+//!
+//! - **Bounded memory.** A submitted block is encoded at once and appended to a *spill file*
+//!   next to the log (`<log>.spill-<pid>-<n>`, raw f32 blocks: about the size of a raw log,
+//!   so the folder needs room for both until `finish` removes it); the writer keeps only a
+//!   few numbers per block (and one bit per pixel, to reject a pixel submitted twice).
+//!   `finish` reads the spill back through a memory map, one row of tiles at a time, and
+//!   holds one output block in memory.
+//! - **Disjoint block ranges.** The format stores blocks in increasing, non-overlapping pixel
+//!   ranges. Row-range blocks are written as they were submitted; tiles, whose pixel-id ranges
+//!   interleave, are merged per row of tiles in pixel order and cut into as many row-range
+//!   blocks of equal pixel count as there were tiles.
+//! - **Atomic finish.** Nothing is created under the log's final name until `finish` has
+//!   written the whole file under a temporary name in the same folder
+//!   (`<log>.tmp-<pid>-<n>`), fsynced it and renamed it. A crash at any point leaves at most
+//!   temporary files, never a file under the final name that claims to be complete.
+//! - **Deterministic bytes.** The finished trie is numbered in depth-first preorder (children
+//!   by event), every pixel's entries are sorted by final node id (entries equal in node and
+//!   sample keep the order they were added in), blocks are written in order of their first
+//!   pixel, and the header holds no timestamps: the same contributions in the same blocks
+//!   give a byte-identical file whatever the thread count and order of submission.
+//! - **Exact colours until the end.** The spill stores f32 sums; the log's colour codec
+//!   (f16 with an exact escape list, if chosen) is applied once, when the final file is
+//!   written.
+//!
+//! The byte layout is specified in `docs/log-format.md` (and summarised in
+//! [`format`](crate::log::format)).
+//!
+//! # Example
+//!
+//! ```
+//! use pathlog::event::{Alphabet, Event, EventType, LightId, ObjectId, Scatter};
+//! use pathlog::log::writer::{LogWriter, WriterOptions};
+//! use pathlog::log::{LogError, NodeId, PixelId, RenderInfo};
+//!
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! // The scene's labels.
+//! let mut alphabet = Alphabet::new();
+//! let floor = ObjectId(alphabet.objects.intern("floor"));
+//! let key = LightId(alphabet.lights.intern("key"));
+//!
+//! let info = RenderInfo {
+//!     width: 4,
+//!     height: 2,
+//!     spp: 1,
+//!     sample_range: (0, 1),
+//!     software: "my renderer 1.0".into(),
+//!     ..RenderInfo::default()
+//! };
+//! let dir = std::env::temp_dir().join(format!("pathlog-writer-doc-{}", std::process::id()));
+//! std::fs::create_dir_all(&dir)?;
+//! let path = dir.join("frame.plog");
+//! let writer = LogWriter::create(&path, info, &alphabet, WriterOptions::default())?;
+//!
+//! // One thread per row; each row is one block.
+//! std::thread::scope(|s| -> Result<(), LogError> {
+//!     let rows: Vec<_> = (0..2u32)
+//!         .map(|y| {
+//!             let writer = &writer;
+//!             s.spawn(move || {
+//!                 let trie = writer.trie();
+//!                 let mut block = writer.new_block();
+//!                 for x in 0..4 {
+//!                     let pixel = PixelId::new(x, y, 4);
+//!                     // The path C<RD'floor'><L'key'>, one event at a time.
+//!                     let camera = trie.child(NodeId::ROOT, Event::camera());
+//!                     let hit = trie.child(
+//!                         camera,
+//!                         Event {
+//!                             object: Some(floor),
+//!                             ..Event::new(EventType::Reflect, Scatter::Diffuse)
+//!                         },
+//!                     );
+//!                     let lit = trie.child(hit, Event::light(Some(key)));
+//!                     block.add(pixel, lit, 0, [0.25, 0.5, 1.0]);
+//!                     block.add_samples(pixel, 1);
+//!                 }
+//!                 writer.submit(block)
+//!             })
+//!         })
+//!         .collect();
+//!     for row in rows {
+//!         row.join().expect("render thread")?;
+//!     }
+//!     Ok(())
+//! })?;
+//!
+//! let summary = writer.finish()?;
+//! assert_eq!(summary.header.counts.pixels, 8);
+//! assert_eq!(summary.header.counts.entries, 8);
+//! assert_eq!(summary.header.counts.distinct_paths, 1);
+//! assert_eq!(summary.file_len, std::fs::metadata(&path)?.len());
+//! std::fs::remove_dir_all(&dir)?;
+//! # Ok(())
+//! # }
+//! ```
+
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+use std::fs::{self, File, OpenOptions};
+use std::io::{BufWriter, Write};
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::{Mutex, MutexGuard, OnceLock};
+
+use crate::event::{Alphabet, Event};
+use crate::log::block::{
+    BlockBuilder, BlockView, Entry, PixelData, SEGMENTS, SegmentSizes, ValueCounts, encode_block,
+};
+use crate::log::error::LogError;
+use crate::log::format::{
+    ALIGN, BlockCodec, BlockIndexEntry, ColourCodec, FRAME_LEN, Footer, LabelTables, LogCounts,
+    LogHeader, LogMode, MAGIC, RenderInfo, SECTION_HEADER, SECTION_INDEX, SECTION_TRIE,
+    SectionFrame, VERSION, ValuePolicy, align_up,
+};
+use crate::log::trie::{NodeId, PathTrie, TrieBuilder};
+
+/// zstd level of the trie section.
+const TRIE_ZSTD_LEVEL: i32 = 3;
+
+/// Distinguishes the temporary files of several writers in one process.
+static WRITER_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// How a log is written. The default is aggregated mode, exact f32 colours, zstd level 1
+/// blocks, and keeping non-finite and negative values (they are counted either way).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct WriterOptions {
+    /// One entry per (pixel, path) with the summed colour, or one per contribution.
+    pub mode: LogMode,
+    /// How colours are stored in the final file.
+    pub colour: ColourCodec,
+    /// How block payloads are stored in the final file.
+    pub codec: BlockCodec,
+    /// What happens to non-finite and negative contributions.
+    pub policy: ValuePolicy,
+}
+
+/// What [`LogWriter::finish`] wrote.
+#[derive(Debug, Clone)]
+pub struct LogSummary {
+    /// The log's final path.
+    pub path: PathBuf,
+    /// The header as written, with the log's counts.
+    pub header: LogHeader,
+    /// Bytes of the file, footer included.
+    pub file_len: u64,
+    /// Decoded and stored bytes per block segment, summed over all blocks.
+    pub sizes: SegmentSizes,
+}
+
+/// Where one spilled block is and what it holds.
+#[derive(Debug, Clone, Copy)]
+struct SpillBlock {
+    offset: u64,
+    len: u64,
+    first_pixel: u32,
+    last_pixel: u32,
+    n_pixels: u32,
+    n_entries: u64,
+}
+
+/// The spill file and what the writer knows about the blocks in it.
+#[derive(Debug, Default)]
+struct Spill {
+    file: Option<File>,
+    len: u64,
+    blocks: Vec<SpillBlock>,
+    counts: ValueCounts,
+    samples: u64,
+    /// An I/O error that left the spill unusable: every later call reports it.
+    failed: Option<LogError>,
+}
+
+/// Pixels per chunk of [`PixelSet`].
+const CHUNK_PIXELS: u64 = 1 << 16;
+
+/// The set of pixels already submitted, allocated lazily in chunks of 2^16 pixels (8 KiB),
+/// so a huge image whose renderer writes a small crop costs little.
+#[derive(Debug)]
+struct PixelSet {
+    chunks: Vec<OnceLock<Box<[AtomicU64]>>>,
+}
+
+impl PixelSet {
+    fn new(pixels: u64) -> PixelSet {
+        let n = pixels.div_ceil(CHUNK_PIXELS) as usize;
+        PixelSet {
+            chunks: (0..n).map(|_| OnceLock::new()).collect(),
+        }
+    }
+
+    fn word(&self, p: u32) -> (&AtomicU64, u64) {
+        let p = u64::from(p);
+        let chunk = self.chunks[(p / CHUNK_PIXELS) as usize]
+            .get_or_init(|| (0..CHUNK_PIXELS / 64).map(|_| AtomicU64::new(0)).collect());
+        let bit = p % CHUNK_PIXELS;
+        (&chunk[(bit / 64) as usize], 1u64 << (bit % 64))
+    }
+
+    /// Adds `p`; false if it was there already.
+    fn insert(&self, p: u32) -> bool {
+        let (w, mask) = self.word(p);
+        w.fetch_or(mask, Ordering::Relaxed) & mask == 0
+    }
+
+    fn remove(&self, p: u32) {
+        let (w, mask) = self.word(p);
+        w.fetch_and(!mask, Ordering::Relaxed);
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // Every critical section leaves the data consistent (a failed write is recorded in
+    // `failed` before the lock is released), so a panic elsewhere is not fatal here.
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Writes one path log. Shared by reference between render threads (`LogWriter` is `Send`
+/// and `Sync`): [`trie`](LogWriter::trie), [`new_block`](LogWriter::new_block) and
+/// [`submit`](LogWriter::submit) take `&self`. See the [module documentation](self) for
+/// the workflow and guarantees.
+pub struct LogWriter {
+    final_path: PathBuf,
+    spill_path: PathBuf,
+    tmp_path: PathBuf,
+    info: RenderInfo,
+    alphabet: Alphabet,
+    opts: WriterOptions,
+    trie: TrieBuilder,
+    /// width × height.
+    n_pixels: u64,
+    seen: PixelSet,
+    next_spill_index: AtomicU32,
+    spill: Mutex<Spill>,
+    /// Set once the final file is in place: dropping then removes nothing.
+    finished: bool,
+}
+
+impl std::fmt::Debug for LogWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LogWriter")
+            .field("path", &self.final_path)
+            .field("spill", &self.spill_path)
+            .field("opts", &self.opts)
+            .field("trie_nodes", &self.trie.len())
+            .finish_non_exhaustive()
+    }
+}
+
+fn validate_info(info: &RenderInfo) -> Result<(), LogError> {
+    if info.width == 0 || info.height == 0 {
+        return Err(LogError::usage(format!(
+            "the image must have at least one pixel (width {}, height {})",
+            info.width, info.height
+        )));
+    }
+    if u64::from(info.width) * u64::from(info.height) > u64::from(u32::MAX) {
+        return Err(LogError::usage(format!(
+            "an image of {} × {} pixels is too large: pixel ids are 32-bit",
+            info.width, info.height
+        )));
+    }
+    let (s0, s1) = info.sample_range;
+    if s0 > s1 {
+        return Err(LogError::usage(format!(
+            "the sample range [{s0}, {s1}) ends before it starts"
+        )));
+    }
+    let bad_crop = info
+        .crop
+        .filter(|&(x0, y0, x1, y1)| x0 >= x1 || y0 >= y1 || x1 > info.width || y1 > info.height);
+    if let Some((x0, y0, x1, y1)) = bad_crop {
+        return Err(LogError::usage(format!(
+            "the crop window ({x0}, {y0})–({x1}, {y1}) (exclusive ends) is empty or \
+             outside the {} × {} image",
+            info.width, info.height
+        )));
+    }
+    Ok(())
+}
+
+/// Checks one trie event against the event model and the alphabet's tables.
+fn check_event(e: &Event, a: &Alphabet) -> Result<(), String> {
+    e.validate()?;
+    let outside = |what: &str, id: u32, len: usize| {
+        format!("{what} id {id} is outside the alphabet's table of {len}")
+    };
+    if let Some(o) = e.object.filter(|o| o.index() >= a.objects.len()) {
+        return Err(outside("object label", o.0, a.objects.len()));
+    }
+    for m in e.material_labels() {
+        if m.index() >= a.materials.len() {
+            return Err(outside("material label", m.0, a.materials.len()));
+        }
+    }
+    if let Some(l) = e.light.filter(|l| l.index() >= a.lights.len()) {
+        return Err(outside("light", l.0, a.lights.len()));
+    }
+    Ok(())
+}
+
+/// A buffered output that knows its position and pads to [`ALIGN`].
+struct Out<'p> {
+    w: BufWriter<File>,
+    pos: u64,
+    path: &'p Path,
+}
+
+impl Out<'_> {
+    fn err(&self, e: &std::io::Error) -> LogError {
+        LogError::io(e, self.pos).with_path(self.path.display().to_string())
+    }
+
+    fn write(&mut self, bytes: &[u8]) -> Result<(), LogError> {
+        self.w.write_all(bytes).map_err(|e| self.err(&e))?;
+        self.pos += bytes.len() as u64;
+        Ok(())
+    }
+
+    fn pad(&mut self) -> Result<(), LogError> {
+        let n = (align_up(self.pos) - self.pos) as usize;
+        self.write(&[0u8; ALIGN as usize][..n])
+    }
+
+    /// Writes a section frame and its stored bytes, padded; returns the frame's offset.
+    fn section(
+        &mut self,
+        kind: [u8; 4],
+        codec: u8,
+        stored: &[u8],
+        raw_len: usize,
+    ) -> Result<u64, LogError> {
+        let at = self.pos;
+        let frame = SectionFrame {
+            kind,
+            codec,
+            stored_len: stored.len() as u64,
+            raw_len: raw_len as u64,
+            crc: crate::log::format::crc32(stored),
+        };
+        debug_assert_eq!(frame.to_bytes().len(), FRAME_LEN);
+        self.write(&frame.to_bytes())?;
+        self.write(stored)?;
+        self.pad()?;
+        Ok(at)
+    }
+}
+
+fn add_sizes(total: &mut SegmentSizes, s: &SegmentSizes) {
+    for i in 0..SEGMENTS {
+        total.raw[i] += s.raw[i];
+        total.stored[i] += s.stored[i];
+    }
+}
+
+/// A run of spill blocks, in order of first pixel, whose pixel ranges overlap
+/// (transitively) — e.g. one row of tiles. The format requires disjoint, increasing pixel
+/// ranges, so a cluster's pixels are merged in id order and cut into output blocks of
+/// `chunk` pixels (about as many blocks as went in). A block that overlaps no other (a row
+/// range) is a cluster of one and is written as one block.
+#[derive(Debug, Clone)]
+struct Cluster {
+    blocks: Range<usize>,
+    pixels: u64,
+    chunk: u64,
+}
+
+impl Cluster {
+    fn out_blocks(&self) -> u64 {
+        self.pixels.div_ceil(self.chunk)
+    }
+}
+
+/// Groups `blocks` (sorted by first pixel, none empty) into clusters.
+fn clusters(blocks: &[SpillBlock]) -> Vec<Cluster> {
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < blocks.len() {
+        let mut last = blocks[i].last_pixel;
+        let mut pixels = u64::from(blocks[i].n_pixels);
+        let mut j = i + 1;
+        while j < blocks.len() && blocks[j].first_pixel <= last {
+            last = last.max(blocks[j].last_pixel);
+            pixels += u64::from(blocks[j].n_pixels);
+            j += 1;
+        }
+        let k = (j - i) as u64;
+        out.push(Cluster {
+            blocks: i..j,
+            pixels,
+            chunk: pixels.div_ceil(k).max(1),
+        });
+        i = j;
+    }
+    out
+}
+
+/// Maps the spill file for reading back (`None` if it is empty).
+fn map_spill(file: &File, len: u64) -> Result<Option<memmap2::Mmap>, LogError> {
+    if len == 0 {
+        return Ok(None);
+    }
+    // SAFETY: the spill file is private to this writer: it was created with `create_new`
+    // under a name unique to this process and writer, only this writer writes it, and no
+    // write happens while it is mapped (`finish` owns the writer). Another process
+    // truncating it meanwhile could still fault this one, as with any memory map.
+    #[allow(unsafe_code)]
+    let map = unsafe { memmap2::Mmap::map(file) }.map_err(|e| LogError::io(&e, 0))?;
+    if (map.len() as u64) < len {
+        return Err(LogError::inconsistent(
+            format!("the spill file has {} bytes, {len} were written", map.len()),
+            0,
+        ));
+    }
+    Ok(Some(map))
+}
+
+/// Encodes and writes the final blocks, recording the index.
+struct BlockSink<'o, 'p> {
+    out: &'o mut Out<'p>,
+    index: Vec<BlockIndexEntry>,
+    sizes: SegmentSizes,
+    opts: WriterOptions,
+    n_nodes: u32,
+}
+
+impl BlockSink<'_, '_> {
+    /// Writes the pixels of one cluster's blocks, merged in pixel order, renumbered with
+    /// `perm` (builder id → final id) and re-sorted, as blocks of `chunk` pixels (the last
+    /// one may be smaller).
+    fn merge(&mut self, views: &[BlockView<'_>], chunk: u64, perm: &[u32]) -> Result<(), LogError> {
+        let mut heap = BinaryHeap::with_capacity(views.len());
+        let mut next = vec![0usize; views.len()];
+        for (i, v) in views.iter().enumerate() {
+            if let Some(s) = v.pixels.first() {
+                heap.push(Reverse((s.pixel.0, i)));
+            }
+        }
+        let mut pending: Vec<PixelData> = Vec::with_capacity(chunk.min(1 << 16) as usize);
+        while let Some(Reverse((_, i))) = heap.pop() {
+            let v = &views[i];
+            let span = v.pixels[next[i]];
+            next[i] += 1;
+            if let Some(s) = v.pixels.get(next[i]) {
+                heap.push(Reverse((s.pixel.0, i)));
+            }
+            let range = span.start as usize..(span.start + span.len) as usize;
+            let mut entries: Vec<Entry> = range
+                .map(|k| Entry {
+                    node: perm[v.node(k) as usize],
+                    sample: v.sample(k),
+                    rgb: v.rgb(k),
+                })
+                .collect();
+            // Stable: entries equal in (node, sample) keep the order they were added in.
+            entries.sort_by_key(|e| (e.node, e.sample));
+            pending.push(PixelData {
+                pixel: span.pixel.0,
+                samples: span.samples,
+                entries,
+            });
+            if pending.len() as u64 == chunk {
+                self.emit(&pending)?;
+                pending.clear();
+            }
+        }
+        if !pending.is_empty() {
+            self.emit(&pending)?;
+        }
+        Ok(())
+    }
+
+    fn emit(&mut self, pixels: &[PixelData]) -> Result<(), LogError> {
+        let (bytes, s) = encode_block(
+            self.index.len() as u32,
+            pixels,
+            self.opts.mode,
+            self.opts.colour,
+            self.opts.codec,
+            self.n_nodes,
+        );
+        add_sizes(&mut self.sizes, &s);
+        self.index.push(BlockIndexEntry {
+            offset: self.out.pos,
+            len: bytes.len() as u64,
+            first_pixel: pixels[0].pixel,
+            last_pixel: pixels[pixels.len() - 1].pixel,
+            n_pixels: pixels.len() as u32,
+            n_entries: pixels.iter().map(|p| p.entries.len() as u64).sum(),
+        });
+        self.out.write(&bytes)?;
+        self.out.pad()
+    }
+}
+
+impl LogWriter {
+    /// Starts a log to be finished at `path`.
+    ///
+    /// Checks `info` (a non-empty image of fewer than 2^32 pixels, `sample_range.0 <=
+    /// sample_range.1`, a non-empty crop window inside the image) and the zstd level, and
+    /// creates the spill file `<path>.spill-<pid>-<n>` in `path`'s folder, which must exist.
+    /// Nothing is created under `path` itself until [`finish`](LogWriter::finish). The
+    /// alphabet is copied: its tables, in id order, become the log's label tables, and every
+    /// event in the trie must fit them.
+    ///
+    /// # Errors
+    /// [`LogErrorKind::Usage`](crate::log::LogErrorKind::Usage) for invalid settings or a
+    /// missing folder (naming it), [`LogErrorKind::Io`](crate::log::LogErrorKind::Io) if the
+    /// spill file cannot be created.
+    pub fn create(
+        path: impl AsRef<Path>,
+        info: RenderInfo,
+        alphabet: &Alphabet,
+        opts: WriterOptions,
+    ) -> Result<LogWriter, LogError> {
+        let path = path.as_ref();
+        let shown = path.display().to_string();
+        validate_info(&info).map_err(|e| e.with_path(shown.clone()))?;
+        if let BlockCodec::Zstd(level) = opts.codec {
+            let range = zstd::compression_level_range();
+            if !range.contains(&level) {
+                return Err(LogError::usage(format!(
+                    "zstd level {level} is outside {}..={}",
+                    range.start(),
+                    range.end()
+                ))
+                .with_path(shown));
+            }
+        }
+        let Some(file_name) = path.file_name() else {
+            return Err(LogError::usage("the log's path has no file name").with_path(shown));
+        };
+        let dir = match path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        if !dir.is_dir() {
+            return Err(LogError::usage(format!(
+                "the folder {} does not exist (the log is written there)",
+                dir.display()
+            ))
+            .with_path(shown));
+        }
+        if path.is_dir() {
+            return Err(LogError::usage("the log's path is a folder").with_path(shown));
+        }
+        let n = WRITER_COUNTER.fetch_add(1, Ordering::Relaxed);
+        let pid = std::process::id();
+        let sibling = |kind: &str| {
+            let mut name = file_name.to_os_string();
+            name.push(format!(".{kind}-{pid}-{n}"));
+            dir.join(name)
+        };
+        let spill_path = sibling("spill");
+        let tmp_path = sibling("tmp");
+        let file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create_new(true)
+            .open(&spill_path)
+            .map_err(|e| LogError::io(&e, 0).with_path(spill_path.display().to_string()))?;
+        let n_pixels = u64::from(info.width) * u64::from(info.height);
+        Ok(LogWriter {
+            final_path: path.to_path_buf(),
+            spill_path,
+            tmp_path,
+            info,
+            alphabet: alphabet.clone(),
+            opts,
+            trie: TrieBuilder::new(),
+            n_pixels,
+            seen: PixelSet::new(n_pixels),
+            next_spill_index: AtomicU32::new(0),
+            spill: Mutex::new(Spill {
+                file: Some(file),
+                ..Spill::default()
+            }),
+            finished: false,
+        })
+    }
+
+    /// The shared path trie: extend paths with [`TrieBuilder::child`] (thread-safe) and
+    /// give the node of a contribution's whole event string to [`BlockBuilder::add`].
+    /// Builder ids are provisional; `finish` renumbers them in preorder.
+    pub fn trie(&self) -> &TrieBuilder {
+        &self.trie
+    }
+
+    /// An empty block with the writer's mode and value policy, to fill on one thread and
+    /// give to [`submit`](LogWriter::submit).
+    pub fn new_block(&self) -> BlockBuilder {
+        BlockBuilder::new(self.opts.mode, self.opts.policy)
+    }
+
+    /// Encodes `block` and appends it to the spill file. Thread-safe; blocks may arrive in
+    /// any order. An empty block only adds its value counts. The block's pixel data is not
+    /// kept in memory after this returns.
+    ///
+    /// # Errors
+    /// A usage error, and nothing is stored, if the block was made for another mode, a
+    /// pixel id is outside the image, a node id was not made by [`trie`](LogWriter::trie),
+    /// or a pixel was already submitted in another block. An I/O error writing the spill
+    /// file is returned here and by every later `submit` and `finish`.
+    pub fn submit(&self, block: BlockBuilder) -> Result<(), LogError> {
+        if block.mode() != self.opts.mode {
+            return Err(LogError::usage(format!(
+                "a block built for {:?} mode was submitted to a {:?}-mode log \
+                 (make blocks with LogWriter::new_block)",
+                block.mode(),
+                self.opts.mode
+            )));
+        }
+        if let Some(e) = &lock(&self.spill).failed {
+            return Err(e.clone());
+        }
+        let (pixels, counts) = block.into_pixels();
+        if pixels.is_empty() {
+            lock(&self.spill).counts.add(&counts);
+            return Ok(());
+        }
+        let n_nodes = self.trie.len() as u64;
+        for p in &pixels {
+            if u64::from(p.pixel) >= self.n_pixels {
+                return Err(LogError::usage(format!(
+                    "pixel id {} is outside the {} × {} image",
+                    p.pixel, self.info.width, self.info.height
+                )));
+            }
+            if let Some((x0, y0, x1, y1)) = self.info.crop {
+                let (x, y) = (p.pixel % self.info.width, p.pixel / self.info.width);
+                if x < x0 || x >= x1 || y < y0 || y >= y1 {
+                    return Err(LogError::usage(format!(
+                        "pixel ({x}, {y}) is outside the crop window ({x0}, {y0})–({x1}, {y1})"
+                    )));
+                }
+            }
+            if let Some(e) = p.entries.iter().find(|e| u64::from(e.node) >= n_nodes) {
+                return Err(LogError::usage(format!(
+                    "pixel id {}: node id {} was not made by this writer's trie ({} nodes)",
+                    p.pixel, e.node, n_nodes
+                )));
+            }
+        }
+        for (k, p) in pixels.iter().enumerate() {
+            if !self.seen.insert(p.pixel) {
+                for q in &pixels[..k] {
+                    self.seen.remove(q.pixel);
+                }
+                let (x, y) = (p.pixel % self.info.width, p.pixel / self.info.width);
+                return Err(LogError::usage(format!(
+                    "pixel ({x}, {y}) (id {}) was already submitted in another block; \
+                     every pixel belongs to exactly one block",
+                    p.pixel
+                )));
+            }
+        }
+        let index = self.next_spill_index.fetch_add(1, Ordering::Relaxed);
+        let (mut bytes, _) = encode_block(
+            index,
+            &pixels,
+            self.opts.mode,
+            ColourCodec::F32,
+            BlockCodec::Raw,
+            u32::MAX,
+        );
+        let meta = SpillBlock {
+            offset: 0,
+            len: bytes.len() as u64,
+            first_pixel: pixels[0].pixel,
+            last_pixel: pixels[pixels.len() - 1].pixel,
+            n_pixels: pixels.len() as u32,
+            n_entries: pixels.iter().map(|p| p.entries.len() as u64).sum(),
+        };
+        let samples: u64 = pixels.iter().map(|p| u64::from(p.samples)).sum();
+        drop(pixels);
+        // Spill blocks start 64-aligned, so their columns are read in place from the map.
+        bytes.resize(align_up(bytes.len() as u64) as usize, 0);
+
+        let mut spill = lock(&self.spill);
+        if let Some(e) = &spill.failed {
+            return Err(e.clone());
+        }
+        let offset = spill.len;
+        let result = match spill.file.as_mut() {
+            Some(f) => f.write_all(&bytes),
+            None => Err(std::io::Error::other("the spill file is closed")),
+        };
+        if let Err(e) = result {
+            let err = LogError::io(&e, offset).with_path(self.spill_path.display().to_string());
+            spill.failed = Some(err.clone());
+            return Err(err);
+        }
+        spill.len += bytes.len() as u64;
+        spill.blocks.push(SpillBlock { offset, ..meta });
+        spill.counts.add(&counts);
+        spill.samples += samples;
+        Ok(())
+    }
+
+    /// Writes the log and renames it to its final name.
+    ///
+    /// Renumbers the trie in depth-first preorder and checks every event against the event
+    /// model and the alphabet; writes the preamble, header, trie, the blocks in order of
+    /// their first pixel (node ids renumbered, entries re-sorted, the final colour codec and
+    /// block codec applied; overlapping tiles regrouped into disjoint row ranges, see the
+    /// [module documentation](self)), the index and the footer to `<path>.tmp-<pid>-<n>`;
+    /// fsyncs it, renames it to `path`, fsyncs the folder and removes the spill file.
+    ///
+    /// # Errors
+    /// A usage error naming the node and its event string if an event is invalid or uses a
+    /// label id outside the alphabet; the first I/O error. Either way the temporary files
+    /// are removed and nothing appears under `path`.
+    pub fn finish(mut self) -> Result<LogSummary, LogError> {
+        let summary = self.write_final()?;
+        self.finished = true;
+        Ok(summary)
+    }
+
+    /// Discards the log: removes the spill file and any temporary file. Dropping an
+    /// unfinished writer does the same.
+    pub fn abort(self) {
+        drop(self);
+    }
+
+    fn write_final(&mut self) -> Result<LogSummary, LogError> {
+        let mut spill = std::mem::take(&mut *lock(&self.spill));
+        if let Some(e) = spill.failed.take() {
+            return Err(e);
+        }
+        let spill_shown = self.spill_path.display().to_string();
+        let spill_file = spill.file.take().ok_or_else(|| {
+            LogError::usage("the spill file is already closed").with_path(spill_shown.clone())
+        })?;
+
+        // (1) The trie, in preorder, checked against the alphabet.
+        let (trie, perm) = std::mem::take(&mut self.trie).finish();
+        self.check_trie(&trie)?;
+
+        // The output blocks: spill blocks in order of first pixel, grouped into clusters of
+        // overlapping pixel ranges (see `clusters`).
+        spill.blocks.sort_by_key(|b| b.first_pixel);
+        let clusters = clusters(&spill.blocks);
+        let n_out_blocks: u64 = clusters.iter().map(|c| c.out_blocks()).sum();
+        let c = &spill.counts;
+        let counts = LogCounts {
+            pixels: spill.blocks.iter().map(|b| u64::from(b.n_pixels)).sum(),
+            entries: spill.blocks.iter().map(|b| b.n_entries).sum(),
+            contributions: c.contributions,
+            samples: spill.samples,
+            trie_nodes: trie.len() as u64,
+            distinct_paths: trie.terminal_count() as u64,
+            blocks: n_out_blocks,
+            nonfinite: c.nonfinite,
+            negative: c.negative,
+            dropped: c.dropped,
+        };
+        let header = LogHeader {
+            info: self.info.clone(),
+            labels: LabelTables {
+                objects: self.alphabet.objects.names().to_vec(),
+                materials: self.alphabet.materials.names().to_vec(),
+                lights: self.alphabet.lights.names().to_vec(),
+            },
+            mode: self.opts.mode,
+            colour: self.opts.colour,
+            codec: self.opts.codec,
+            policy: self.opts.policy,
+            counts,
+        };
+
+        // (2) The final file, under its temporary name.
+        let tmp_shown = self.tmp_path.display().to_string();
+        let file = OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&self.tmp_path)
+            .map_err(|e| LogError::io(&e, 0).with_path(tmp_shown.clone()))?;
+        let mut out = Out {
+            w: BufWriter::with_capacity(1 << 20, file),
+            pos: 0,
+            path: &self.tmp_path,
+        };
+        let mut preamble = [0u8; 16];
+        preamble[0..8].copy_from_slice(&MAGIC);
+        preamble[8..12].copy_from_slice(&VERSION.to_le_bytes());
+        out.write(&preamble)?;
+        out.pad()?;
+
+        let header_bytes = header.encode();
+        let header_offset = out.section(SECTION_HEADER, 0, &header_bytes, header_bytes.len())?;
+
+        let trie_raw = trie.encode();
+        let trie_z = zstd::bulk::compress(&trie_raw, TRIE_ZSTD_LEVEL)
+            .map_err(|e| LogError::io(&e, out.pos).with_path(tmp_shown.clone()))?;
+        let trie_offset = out.section(SECTION_TRIE, 1, &trie_z, trie_raw.len())?;
+        drop(trie_z);
+        drop(trie_raw);
+
+        let map =
+            map_spill(&spill_file, spill.len).map_err(|e| e.with_path(spill_shown.clone()))?;
+        let spill_bytes: &[u8] = map.as_deref().unwrap_or(&[]);
+        let mut blocks = BlockSink {
+            out: &mut out,
+            index: Vec::with_capacity(n_out_blocks as usize),
+            sizes: SegmentSizes::default(),
+            opts: self.opts,
+            n_nodes: trie.len() as u32,
+        };
+        let n_pixels = u32::try_from(self.n_pixels).unwrap_or(u32::MAX);
+        for cluster in &clusters {
+            let views = spill.blocks[cluster.blocks.clone()]
+                .iter()
+                .map(|b| {
+                    let bytes = &spill_bytes[b.offset as usize..(b.offset + b.len) as usize];
+                    BlockView::decode(bytes, b.offset, n_pixels, perm.len() as u32)
+                })
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|e| e.with_path(spill_shown.clone()))?;
+            blocks.merge(&views, cluster.chunk, &perm)?;
+        }
+        let BlockSink { index, sizes, .. } = blocks;
+        if index.len() as u64 != n_out_blocks {
+            return Err(LogError::inconsistent(
+                format!(
+                    "wrote {} blocks, planned {n_out_blocks} (a writer bug)",
+                    index.len()
+                ),
+                out.pos,
+            )
+            .with_path(tmp_shown));
+        }
+        drop(map);
+
+        let index_bytes = bincode::serde::encode_to_vec(&index, bincode::config::standard())
+            .expect("a block index always encodes");
+        let first_block_offset = index.first().map_or(out.pos, |b| b.offset);
+        let index_offset = out.section(SECTION_INDEX, 0, &index_bytes, index_bytes.len())?;
+        let footer = Footer {
+            header_offset,
+            trie_offset,
+            first_block_offset,
+            index_offset,
+            n_blocks: index.len() as u64,
+            file_len: out.pos + crate::log::format::FOOTER_LEN as u64,
+        };
+        out.write(&footer.to_bytes())?;
+        let file_len = out.pos;
+        debug_assert_eq!(file_len, footer.file_len);
+
+        // (3) Durably in place under the final name.
+        let pos = out.pos;
+        let file = out
+            .w
+            .into_inner()
+            .map_err(|e| LogError::io(e.error(), pos).with_path(tmp_shown.clone()))?;
+        file.sync_all()
+            .map_err(|e| LogError::io(&e, pos).with_path(tmp_shown.clone()))?;
+        drop(file);
+        fs::rename(&self.tmp_path, &self.final_path)
+            .map_err(|e| LogError::io(&e, 0).with_path(self.final_path.display().to_string()))?;
+        if let Some(dir) = self.final_path.parent() {
+            let dir = if dir.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                dir
+            };
+            // Makes the rename durable; not possible on every platform (e.g. Windows).
+            if let Ok(d) = File::open(dir) {
+                let _ = d.sync_all();
+            }
+        }
+        drop(spill_file);
+        let _ = fs::remove_file(&self.spill_path);
+        Ok(LogSummary {
+            path: self.final_path.clone(),
+            header,
+            file_len,
+            sizes,
+        })
+    }
+
+    fn check_trie(&self, trie: &PathTrie) -> Result<(), LogError> {
+        for (i, e) in trie.events().iter().enumerate().skip(1) {
+            if let Err(msg) = check_event(e, &self.alphabet) {
+                let node = NodeId(i as u32);
+                return Err(LogError::usage(format!(
+                    "trie node {i} ({}): {msg}",
+                    trie.event_string(node).display(&self.alphabet)
+                ))
+                .with_path(self.final_path.display().to_string()));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for LogWriter {
+    fn drop(&mut self) {
+        if self.finished {
+            return;
+        }
+        // Close the spill before removing it (required on some platforms).
+        lock(&self.spill).file = None;
+        let _ = fs::remove_file(&self.spill_path);
+        let _ = fs::remove_file(&self.tmp_path);
+    }
+}
