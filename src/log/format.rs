@@ -81,9 +81,12 @@ pub enum BlockCodec {
     Zstd(i32),
 }
 
+/// The default is [`BlockCodec::Raw`]: measured in `benches/log.rs`, raw blocks read and
+/// decode 4.6× faster than zstd level 1 for 1.3× the bytes (see docs/log-format.md §8), and
+/// re-querying a finished render is what logs are for.
 impl Default for BlockCodec {
     fn default() -> Self {
-        BlockCodec::Zstd(1)
+        BlockCodec::Raw
     }
 }
 
