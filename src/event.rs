@@ -490,6 +490,14 @@ pub fn write_event(f: &mut impl fmt::Write, e: &Event, a: &Alphabet) -> fmt::Res
     f.write_char('>')
 }
 
+/// The text of a quoted label whose opening `'` is at `chars[quote]`, and the position after
+/// its closing quote; `None` when it is not closed. Shared by the path and LPE parsers.
+pub(crate) fn scan_quoted(chars: &[char], quote: usize) -> Option<(String, usize)> {
+    let body = quote + 1;
+    let close = body + chars.get(body..)?.iter().position(|&c| c == '\'')?;
+    Some((chars[body..close].iter().collect(), close + 1))
+}
+
 struct PathParser<'a> {
     text: &'a str,
     chars: Vec<char>,
@@ -579,20 +587,14 @@ impl<'a> PathParser<'a> {
     fn quoted(&mut self) -> Result<(String, usize, usize), ParseError> {
         let start = self.pos;
         debug_assert_eq!(self.peek(), Some('\''));
-        self.pos += 1;
-        let body = self.pos;
-        while self.pos < self.chars.len() && self.chars[self.pos] != '\'' {
-            self.pos += 1;
-        }
-        if self.pos >= self.chars.len() {
+        let Some((name, end)) = scan_quoted(&self.chars, start) else {
             return Err(self.err(
                 start,
                 self.chars.len(),
                 "unterminated label: expected a closing `'`",
             ));
-        }
-        let name: String = self.chars[body..self.pos].iter().collect();
-        self.pos += 1;
+        };
+        self.pos = end;
         if name.is_empty() {
             return Err(self.err(start, self.pos, "empty label ''"));
         }

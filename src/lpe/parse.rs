@@ -1080,20 +1080,14 @@ impl Parser<'_> {
         }
         let quote = self.pos;
         debug_assert_eq!(self.peek(), Some('\''));
-        self.pos += 1;
-        let body = self.pos;
-        while self.pos < self.chars.len() && self.chars[self.pos] != '\'' {
-            self.pos += 1;
-        }
-        if self.pos >= self.chars.len() {
+        let Some((name, end)) = crate::event::scan_quoted(&self.chars, quote) else {
             return Err(self.err(
                 quote,
                 self.chars.len(),
                 "unterminated label: expected a closing `'`",
             ));
-        }
-        let name: String = self.chars[body..self.pos].iter().collect();
-        self.pos += 1;
+        };
+        self.pos = end;
         let span = Span::new(start, self.pos);
         if name.is_empty() {
             return Err(self.err(
