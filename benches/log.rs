@@ -77,12 +77,17 @@ fn write(dir: &std::path::Path, colour: ColourCodec, codec: BlockCodec) -> (Path
         .collect();
     tiles.par_iter().for_each(|&(tx, ty)| {
         let mut b = w.new_block();
+        let mut cache = pathlog::log::TrieCache::default();
         for y in ty * TILE..(ty + 1) * TILE {
             for x in tx * TILE..(tx + 1) * TILE {
                 let p = PixelId::new(x, y, W);
                 for s in 0..SPP {
                     let seed = (u64::from(p.0) << 8) | u64::from(s);
-                    let mut node = w.trie().child(pathlog::log::NodeId::ROOT, Event::camera());
+                    let mut node = w.trie().child_cached(
+                        &mut cache,
+                        pathlog::log::NodeId::ROOT,
+                        Event::camera(),
+                    );
                     let depth = 1 + (hash(seed) % 6) as u32;
                     for k in 0..depth {
                         let r = hash(seed ^ (u64::from(k) << 40));
@@ -96,9 +101,11 @@ fn write(dir: &std::path::Path, colour: ColourCodec, codec: BlockCodec) -> (Path
                         );
                         e.object = Some(ObjectId((r >> 8) as u32 % 7));
                         e.material = Some(MaterialId((r >> 16) as u32 % 3));
-                        node = w.trie().child(node, e);
+                        node = w.trie().child_cached(&mut cache, node, e);
                         // Next-event estimation at every vertex.
-                        let l = w.trie().child(node, Event::light(Some(LightId(0))));
+                        let l =
+                            w.trie()
+                                .child_cached(&mut cache, node, Event::light(Some(LightId(0))));
                         let v = unit(r) * 0.8;
                         b.add(p, l, s, [v, v * 0.9, v * 0.7]);
                     }

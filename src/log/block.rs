@@ -18,7 +18,7 @@
 //! bytes, …), which lets zstd see the slowly varying exponent bytes together.
 
 use std::borrow::Cow;
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 
 use half::f16;
 
@@ -81,7 +81,7 @@ impl ValueCounts {
 struct PixelAcc {
     samples: u32,
     /// Aggregated: node → f64 sums (in the order contributions arrive).
-    sums: HashMap<u32, [f64; 3]>,
+    sums: rustc_hash::FxHashMap<u32, [f64; 3]>,
     /// Samples mode: every contribution.
     list: Vec<Entry>,
 }

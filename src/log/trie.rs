@@ -9,7 +9,6 @@
 //! thread count — and every subtree (every set of paths sharing a prefix) is one contiguous
 //! id range `node..subtree_end(node)`.
 
-use std::collections::HashMap;
 use std::hash::BuildHasher;
 use std::sync::Mutex;
 
@@ -33,11 +32,35 @@ impl NodeId {
 
 const SHARDS: usize = 16;
 
+/// A per-thread cache of trie lookups for [`TrieBuilder::child_cached`]. It holds at most
+/// `capacity` entries (cleared when full), so its memory stays bounded.
+#[derive(Debug)]
+pub struct TrieCache {
+    map: rustc_hash::FxHashMap<(u32, Event), u32>,
+    capacity: usize,
+}
+
+impl TrieCache {
+    pub fn new(capacity: usize) -> TrieCache {
+        TrieCache {
+            map: Default::default(),
+            capacity: capacity.max(1),
+        }
+    }
+}
+
+impl Default for TrieCache {
+    /// 65,536 entries (a few MiB).
+    fn default() -> Self {
+        TrieCache::new(1 << 16)
+    }
+}
+
 /// Builds the trie concurrently: any number of threads call [`TrieBuilder::child`].
 pub struct TrieBuilder {
-    shards: Vec<Mutex<HashMap<(u32, Event), u32>>>,
+    shards: Vec<Mutex<rustc_hash::FxHashMap<(u32, Event), u32>>>,
     nodes: Mutex<Vec<(u32, Event)>>,
-    hasher: std::collections::hash_map::RandomState,
+    hasher: rustc_hash::FxBuildHasher,
 }
 
 impl Default for TrieBuilder {
@@ -55,7 +78,9 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 impl TrieBuilder {
     pub fn new() -> TrieBuilder {
         TrieBuilder {
-            shards: (0..SHARDS).map(|_| Mutex::new(HashMap::new())).collect(),
+            shards: (0..SHARDS)
+                .map(|_| Mutex::new(Default::default()))
+                .collect(),
             nodes: Mutex::new(vec![(u32::MAX, Event::camera())]),
             hasher: Default::default(),
         }
@@ -64,7 +89,8 @@ impl TrieBuilder {
     /// The child of `parent` by `event`, created if new. Thread-safe.
     pub fn child(&self, parent: NodeId, event: Event) -> NodeId {
         let key = (parent.0, event);
-        let shard = &self.shards[(self.hasher.hash_one(key) as usize) % SHARDS];
+        // The high bits of Fx hashes are the well-mixed ones.
+        let shard = &self.shards[(self.hasher.hash_one(key) >> 60) as usize % SHARDS];
         let mut map = lock(shard);
         if let Some(&id) = map.get(&key) {
             return NodeId(id);
@@ -77,6 +103,20 @@ impl TrieBuilder {
         };
         map.insert(key, id);
         NodeId(id)
+    }
+
+    /// Like [`TrieBuilder::child`], consulting a per-thread `cache` first: a render thread
+    /// that keeps one [`TrieCache`] avoids the shared lock for every path it has seen.
+    pub fn child_cached(&self, cache: &mut TrieCache, parent: NodeId, event: Event) -> NodeId {
+        if let Some(&id) = cache.map.get(&(parent.0, event)) {
+            return NodeId(id);
+        }
+        let id = self.child(parent, event);
+        if cache.map.len() >= cache.capacity {
+            cache.map.clear();
+        }
+        cache.map.insert((parent.0, event), id.0);
+        id
     }
 
     /// The node of a whole event string, created if new.
@@ -394,6 +434,23 @@ mod tests {
         broken[8..12].copy_from_slice(&5u32.to_le_bytes());
         assert!(PathTrie::decode(&broken, &a, 0).is_err());
         assert!(PathTrie::decode(&bytes[..bytes.len() - 1], &a, 0).is_err());
+    }
+
+    #[test]
+    fn cached_lookups_give_the_same_ids() {
+        let mut a = Alphabet::new();
+        let ps = paths(&mut a);
+        let t = TrieBuilder::new();
+        let mut cache = TrieCache::new(3);
+        for p in ps.iter().chain(&ps) {
+            let plain = t.path(p.events());
+            let cached = p
+                .events()
+                .iter()
+                .fold(NodeId::ROOT, |n, e| t.child_cached(&mut cache, n, *e));
+            assert_eq!(plain, cached);
+        }
+        assert!(cache.map.len() <= 3);
     }
 
     #[test]
