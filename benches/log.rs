@@ -11,7 +11,6 @@ use std::path::PathBuf;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use pathlog::event::{Alphabet, Event, EventType, LightId, MaterialId, ObjectId, Scatter};
 use pathlog::log::PixelId;
-use pathlog::log::block::ColourColumn;
 use pathlog::log::reader::LogReader;
 use pathlog::log::writer::{LogWriter, WriterOptions};
 use pathlog::log::{BlockCodec, ColourCodec, LogMode, RenderInfo, ValuePolicy};
@@ -122,18 +121,8 @@ fn write(dir: &std::path::Path, colour: ColourCodec, codec: BlockCodec) -> (Path
 fn sum_block_colours(r: &LogReader) -> f64 {
     r.par_map_blocks(|_, v| {
         let mut s = 0.0f64;
-        match &v.colours {
-            ColourColumn::F32(c) => {
-                for rgb in c.iter() {
-                    s += f64::from(rgb[0] + rgb[1] + rgb[2]);
-                }
-            }
-            ColourColumn::F16 { .. } => {
-                for i in 0..v.len() {
-                    let rgb = v.rgb(i);
-                    s += f64::from(rgb[0] + rgb[1] + rgb[2]);
-                }
-            }
+        for rgb in v.colours_f32().iter() {
+            s += f64::from(rgb[0] + rgb[1] + rgb[2]);
         }
         for i in 0..v.len() {
             s += f64::from(v.node(i) & 1);

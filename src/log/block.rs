@@ -444,6 +444,21 @@ impl<'a> BlockView<'a> {
         }
     }
 
+    /// Every entry's colour as exact f32 (escapes applied): borrowed for f32 blocks, one
+    /// conversion pass for f16 ones. Faster than [`BlockView::rgb`] per entry.
+    pub fn colours_f32(&self) -> Cow<'_, [[f32; 3]]> {
+        match &self.colours {
+            ColourColumn::F32(v) => Cow::Borrowed(v.as_ref()),
+            ColourColumn::F16 { values, escapes } => {
+                let mut out: Vec<[f32; 3]> = values.iter().map(|c| c.map(f16::to_f32)).collect();
+                for &(i, rgb) in escapes {
+                    out[i as usize] = rgb;
+                }
+                Cow::Owned(out)
+            }
+        }
+    }
+
     /// The sample index of entry `i` (0 in aggregated mode).
     pub fn sample(&self, i: usize) -> u32 {
         self.samples.as_ref().map_or(0, |s| s[i])
@@ -775,6 +790,11 @@ mod tests {
                         assert_eq!(back[2].entries[0].rgb[2], 3.25);
                     }
                     v.check_sorted().unwrap();
+                    let bulk = v.colours_f32();
+                    for (i, c) in bulk.iter().enumerate() {
+                        let one = v.rgb(i);
+                        assert!(c.iter().zip(one).all(|(a, b)| a.to_bits() == b.to_bits()));
+                    }
                 }
             }
         }
