@@ -27,6 +27,7 @@
 //! `id` takes its shape's label; an anonymous bsdf nested in a `twosided` takes the
 //! `twosided`'s label.
 
+use std::cell::RefCell;
 use std::collections::{HashMap, HashSet};
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -210,16 +211,21 @@ pub struct BsdfDesc {
     pub at: SrcLoc,
 }
 
+/// The bsdfs of the subset, with Mitsuba 3's parameters (defaults in parentheses; colours are
+/// linear RGB). Full table: `docs/scene-reference.md`.
 #[derive(Debug, Clone, PartialEq)]
 pub enum BsdfKind {
-    Diffuse {
-        reflectance: Vec3,
-    },
+    /// `diffuse`: reflectance (default 0.5).
+    Diffuse { reflectance: Vec3 },
+    /// `conductor`: smooth metal; eta (default 0), k (default 1) (= Mitsuba's `material="none"`, a perfect
+    /// mirror), specular_reflectance (default 1).
     Conductor {
         eta: Vec3,
         k: Vec3,
         specular_reflectance: Vec3,
     },
+    /// `roughconductor`: as `Conductor` with microfacet roughness alpha_u = alpha_v (default 0.1)
+    /// and distribution (default Beckmann).
     RoughConductor {
         alpha_u: f32,
         alpha_v: f32,
@@ -228,12 +234,16 @@ pub enum BsdfKind {
         k: Vec3,
         specular_reflectance: Vec3,
     },
+    /// `dielectric`: smooth glass; int_ior (default bk7 = 1.5046), ext_ior (default air = 1.000277),
+    /// specular_reflectance, specular_transmittance (default 1).
     Dielectric {
         int_ior: f32,
         ext_ior: f32,
         specular_reflectance: Vec3,
         specular_transmittance: Vec3,
     },
+    /// `roughdielectric`: as `Dielectric` with alpha_u = alpha_v (default 0.1), distribution
+    /// (default Beckmann).
     RoughDielectric {
         alpha_u: f32,
         alpha_v: f32,
@@ -243,6 +253,9 @@ pub enum BsdfKind {
         specular_reflectance: Vec3,
         specular_transmittance: Vec3,
     },
+    /// `plastic`: diffuse base under a smooth dielectric coat; diffuse_reflectance (default 0.5),
+    /// specular_reflectance (default 1), int_ior (default polypropylene = 1.49), ext_ior (default air), nonlinear
+    /// (default false).
     Plastic {
         diffuse_reflectance: Vec3,
         specular_reflectance: Vec3,
@@ -250,6 +263,8 @@ pub enum BsdfKind {
         ext_ior: f32,
         nonlinear: bool,
     },
+    /// `roughplastic`: as `Plastic` with an isotropic rough coat, alpha (default 0.1), distribution
+    /// (default Beckmann).
     RoughPlastic {
         alpha: f32,
         distribution: Distribution,
@@ -259,7 +274,7 @@ pub enum BsdfKind {
         ext_ior: f32,
         nonlinear: bool,
     },
-    /// The same bsdf on both sides.
+    /// `twosided`: the same bsdf on both sides.
     TwoSided {
         /// Index into [`SceneDesc::bsdfs`].
         inner: usize,
@@ -361,6 +376,7 @@ pub fn named_ior(name: &str) -> Option<f32> {
 pub fn load_scene(path: &Path, defines: &[(String, String)]) -> Result<SceneDesc, SceneError> {
     let mut loader = Loader {
         params: defines.iter().cloned().collect(),
+        used_params: RefCell::new(HashSet::new()),
         include_stack: Vec::new(),
         ids: HashMap::new(),
         bsdfs: Vec::new(),
@@ -377,6 +393,14 @@ pub fn load_scene(path: &Path, defines: &[(String, String)]) -> Result<SceneDesc
         column: 0,
     };
     loader.load_file(path, &top)?;
+    for (name, value) in defines {
+        if !loader.used_params.borrow().contains(name) {
+            loader.warnings.push(format!(
+                "{}: -D {name}={value}: the scene never uses ${name}",
+                path.display()
+            ));
+        }
+    }
     loader.finish(path)
 }
 
@@ -390,7 +414,6 @@ enum ObjKind {
     Shape,
     Emitter,
     Sensor,
-    Other,
 }
 
 impl ObjKind {
@@ -400,7 +423,6 @@ impl ObjKind {
             ObjKind::Shape => "shape",
             ObjKind::Emitter => "emitter",
             ObjKind::Sensor => "sensor",
-            ObjKind::Other => "object",
         }
     }
 }
@@ -419,6 +441,8 @@ struct PendingRef {
 
 struct Loader {
     params: HashMap<String, String>,
+    /// Parameter names substituted so far (to warn about unused `-D`s).
+    used_params: RefCell<HashSet<String>>,
     include_stack: Vec<PathBuf>,
     ids: HashMap<String, (ObjKind, usize, SrcLoc)>,
     bsdfs: Vec<BsdfDesc>,
@@ -462,14 +486,6 @@ impl FileCx<'_, '_> {
 
 fn err(loc: &SrcLoc, msg: impl Into<String>) -> SceneError {
     SceneError::at(loc, msg)
-}
-
-fn tag(node: Node) -> &'static str {
-    // Element names are only compared, so leak-free: match known ones.
-    match node.tag_name().name() {
-        "scene" => "scene",
-        _ => "",
-    }
 }
 
 impl Loader {
@@ -529,6 +545,7 @@ impl Loader {
                     format!("`$` without a parameter name in \"{value}\""),
                 ));
             }
+            self.used_params.borrow_mut().insert(name.to_string());
             match self.params.get(name) {
                 Some(v) => out.push_str(v),
                 None => {
@@ -553,7 +570,12 @@ impl Loader {
         Ok(out)
     }
 
-    fn check_attributes(&self, cx: &FileCx, node: Node, allowed: &[&str]) -> Result<(), SceneError> {
+    fn check_attributes(
+        &self,
+        cx: &FileCx,
+        node: Node,
+        allowed: &[&str],
+    ) -> Result<(), SceneError> {
         for a in node.attributes() {
             if !allowed.contains(&a.name()) {
                 return Err(err(
@@ -570,7 +592,13 @@ impl Loader {
         Ok(())
     }
 
-    fn register_id(&mut self, id: &str, kind: ObjKind, index: usize, loc: &SrcLoc) -> Result<(), SceneError> {
+    fn register_id(
+        &mut self,
+        id: &str,
+        kind: ObjKind,
+        index: usize,
+        loc: &SrcLoc,
+    ) -> Result<(), SceneError> {
         if let Some((_, _, prev)) = self.ids.get(id) {
             return Err(err(
                 loc,
@@ -612,7 +640,7 @@ impl Loader {
         })?;
         let cx = FileCx { path, doc: &doc };
         let root = doc.root_element();
-        if tag(root) != "scene" {
+        if root.tag_name().name() != "scene" {
             return Err(err(
                 &cx.node_loc(root),
                 format!(
@@ -628,7 +656,10 @@ impl Loader {
                 "missing version attribute in <scene> (e.g. version=\"3.0.0\")",
             )
         })?;
-        let major = version.split('.').next().and_then(|m| m.trim().parse::<u32>().ok());
+        let major = version
+            .split('.')
+            .next()
+            .and_then(|m| m.trim().parse::<u32>().ok());
         match major {
             Some(2) | Some(3) => {}
             _ => {
@@ -776,7 +807,10 @@ impl Loader {
                 Fixup::ShapeBsdf { shape } => self.shapes[shape].bsdf = Some(index),
                 Fixup::TwoSidedInner { bsdf } => {
                     if matches!(self.bsdfs[index].kind, BsdfKind::TwoSided { .. }) {
-                        return Err(err(&p.at, "a twosided bsdf cannot contain another twosided"));
+                        return Err(err(
+                            &p.at,
+                            "a twosided bsdf cannot contain another twosided",
+                        ));
                     }
                     self.bsdfs[bsdf].kind = BsdfKind::TwoSided { inner: index };
                 }
@@ -892,16 +926,20 @@ impl Loader {
         let (value, vloc) = self.required_attr(cx, node, "value")?;
         Ok(match tag {
             "float" => PropValue::Float(parse_f64(&value, &vloc)?),
-            "integer" => PropValue::Integer(value.trim().parse::<i64>().map_err(|_| {
-                err(&vloc, format!("could not parse integer value \"{value}\""))
-            })?),
+            "integer" => {
+                PropValue::Integer(value.trim().parse::<i64>().map_err(|_| {
+                    err(&vloc, format!("could not parse integer value \"{value}\""))
+                })?)
+            }
             "boolean" => PropValue::Boolean(match value.trim().to_ascii_lowercase().as_str() {
                 "true" => true,
                 "false" => false,
                 _ => {
                     return Err(err(
                         &vloc,
-                        format!("could not parse boolean value \"{value}\" (must be \"true\" or \"false\")"),
+                        format!(
+                            "could not parse boolean value \"{value}\" (must be \"true\" or \"false\")"
+                        ),
                     ));
                 }
             }),
@@ -914,7 +952,9 @@ impl Loader {
                     _ => {
                         return Err(err(
                             &vloc,
-                            format!("could not parse RGB value \"{value}\" (expected \"r, g, b\" or a single value)"),
+                            format!(
+                                "could not parse RGB value \"{value}\" (expected \"r, g, b\" or a single value)"
+                            ),
                         ));
                     }
                 }
@@ -924,7 +964,9 @@ impl Loader {
                 if value.contains(':') {
                     return Err(err(
                         &vloc,
-                        format!("spectrum \"{value}\": only a constant spectrum (a single value) is supported"),
+                        format!(
+                            "spectrum \"{value}\": only a constant spectrum (a single value) is supported"
+                        ),
                     ));
                 }
                 let v = parse_list(&value, &vloc)?;
@@ -933,7 +975,9 @@ impl Loader {
                     _ => {
                         return Err(err(
                             &vloc,
-                            format!("spectrum \"{value}\": only a constant spectrum (a single value) is supported"),
+                            format!(
+                                "spectrum \"{value}\": only a constant spectrum (a single value) is supported"
+                            ),
                         ));
                     }
                 }
@@ -944,7 +988,12 @@ impl Loader {
     /// A vector from `value="x, y, z"` or `x`/`y`/`z` attributes. With `defaults`, missing
     /// components take them (translate, scale, rotate); without, all three are required
     /// (point, vector).
-    fn vec3_attrs(&self, cx: &FileCx, node: Node, defaults: Option<f64>) -> Result<DVec3, SceneError> {
+    fn vec3_attrs(
+        &self,
+        cx: &FileCx,
+        node: Node,
+        defaults: Option<f64>,
+    ) -> Result<DVec3, SceneError> {
         let value = self.attr(cx, node, "value")?;
         let comps = [
             self.attr(cx, node, "x")?,
@@ -1009,7 +1058,10 @@ impl Loader {
                     };
                     let axis = self.vec3_attrs(cx, op, Some(0.0))?;
                     if axis.length_squared() == 0.0 {
-                        return Err(err(&oloc, "<rotate> needs a non-zero axis (x, y, z or value)"));
+                        return Err(err(
+                            &oloc,
+                            "<rotate> needs a non-zero axis (x, y, z or value)",
+                        ));
                     }
                     DMat4::from_axis_angle(axis.normalize(), angle.to_radians())
                 }
@@ -1026,7 +1078,9 @@ impl Loader {
                         n => {
                             return Err(err(
                                 &vloc,
-                                format!("<matrix> needs 16 (4×4) or 9 (3×3) values in row-major order, found {n}"),
+                                format!(
+                                    "<matrix> needs 16 (4×4) or 9 (3×3) values in row-major order, found {n}"
+                                ),
                             ));
                         }
                     }
@@ -1040,12 +1094,22 @@ impl Loader {
                                 let v = parse_list(&s, &l)?;
                                 match v.as_slice() {
                                     [x, y, z] => Ok(Some(DVec3::new(*x, *y, *z))),
-                                    _ => Err(err(&l, format!("<lookat> {name}=\"{s}\": expected three numbers \"x, y, z\""))),
+                                    _ => Err(err(
+                                        &l,
+                                        format!(
+                                            "<lookat> {name}=\"{s}\": expected three numbers \"x, y, z\""
+                                        ),
+                                    )),
                                 }
                             }
                         }
                     };
-                    let missing = |name: &str| err(&oloc, format!("<lookat> is missing its required attribute \"{name}\""));
+                    let missing = |name: &str| {
+                        err(
+                            &oloc,
+                            format!("<lookat> is missing its required attribute \"{name}\""),
+                        )
+                    };
                     let origin = get("origin")?.ok_or_else(|| missing("origin"))?;
                     let target = get("target")?.ok_or_else(|| missing("target"))?;
                     let up = get("up")?;
@@ -1068,7 +1132,11 @@ impl Loader {
         Ok(m)
     }
 
-    fn label(&self, plugin: &mut Plugin, fallback: impl FnOnce() -> String) -> Result<String, SceneError> {
+    fn label(
+        &self,
+        plugin: &mut Plugin,
+        fallback: impl FnOnce() -> String,
+    ) -> Result<String, SceneError> {
         let (label, at) = match plugin.take("lpe_label") {
             Some(p) => match &p.value {
                 PropValue::String(s) => (s.clone(), p.at.clone()),
@@ -1082,7 +1150,9 @@ impl Loader {
         if label.is_empty() || label.contains('\'') {
             return Err(err(
                 &at,
-                format!("label \"{label}\" cannot be used in light path expressions (it must be non-empty and contain no `'`)"),
+                format!(
+                    "label \"{label}\" cannot be used in light path expressions (it must be non-empty and contain no `'`)"
+                ),
             ));
         }
         Ok(label)
@@ -1098,10 +1168,16 @@ impl Loader {
         let rr_depth = p.int("rr_depth", d.rr_depth as i64)?;
         let hide_emitters = p.bool("hide_emitters", d.hide_emitters)?;
         if max_depth < -1 || max_depth > i32::MAX as i64 {
-            return Err(err(&p.at, format!("max_depth must be -1 (unbounded) or ≥ 0, found {max_depth}")));
+            return Err(err(
+                &p.at,
+                format!("max_depth must be -1 (unbounded) or ≥ 0, found {max_depth}"),
+            ));
         }
         if rr_depth <= 0 || rr_depth > i32::MAX as i64 {
-            return Err(err(&p.at, format!("rr_depth must be > 0, found {rr_depth}")));
+            return Err(err(
+                &p.at,
+                format!("rr_depth must be > 0, found {rr_depth}"),
+            ));
         }
         p.no_children()?;
         p.finish()?;
@@ -1137,7 +1213,9 @@ impl Loader {
                 _ => {
                     return Err(err(
                         &axis_loc,
-                        format!("fov_axis \"{axis}\" must be one of x, y, smaller, larger, diagonal"),
+                        format!(
+                            "fov_axis \"{axis}\" must be one of x, y, smaller, larger, diagonal"
+                        ),
                     ));
                 }
             };
@@ -1151,19 +1229,30 @@ impl Loader {
                 .parse()
                 .ok()
                 .filter(|v: &f64| v.is_finite() && *v > 0.0)
-                .ok_or_else(|| err(&floc, format!("could not parse focal_length \"{f}\" (e.g. \"50mm\")")))?;
+                .ok_or_else(|| {
+                    err(
+                        &floc,
+                        format!("could not parse focal_length \"{f}\" (e.g. \"50mm\")"),
+                    )
+                })?;
             // Mitsuba: the diagonal field of view of a 36×24 mm film.
             let diag = (36.0f64 * 36.0 + 24.0 * 24.0).sqrt();
             let fov = 2.0 * (diag / (2.0 * mm)).atan().to_degrees();
             (fov as f32, FovAxis::Diagonal)
         };
         if !(fov > 0.0 && fov < 180.0) {
-            return Err(err(&p.at, format!("fov must be in (0, 180) degrees, found {fov}")));
+            return Err(err(
+                &p.at,
+                format!("fov must be in (0, 180) degrees, found {fov}"),
+            ));
         }
         let near_clip = p.float("near_clip", 1e-2)?;
         let far_clip = p.float("far_clip", 1e4)?;
         if !(near_clip > 0.0 && far_clip > near_clip) {
-            return Err(err(&p.at, format!("need 0 < near_clip < far_clip, found {near_clip} and {far_clip}")));
+            return Err(err(
+                &p.at,
+                format!("need 0 < near_clip < far_clip, found {near_clip} and {far_clip}"),
+            ));
         }
         // Read by Mitsuba's perspective camera too, and without effect on a pinhole.
         let _ = p.float("focus_distance", far_clip)?;
@@ -1174,9 +1263,14 @@ impl Loader {
             let cloc = cx.node_loc(child);
             match child.tag_name().name() {
                 "film" if film.is_none() => film = Some(self.film(cx, child)?),
-                "sampler" if sample_count.is_none() => sample_count = Some(self.sampler(cx, child)?),
+                "sampler" if sample_count.is_none() => {
+                    sample_count = Some(self.sampler(cx, child)?)
+                }
                 "film" | "sampler" => {
-                    return Err(err(&cloc, format!("a second <{}> in the sensor", child.tag_name().name())));
+                    return Err(err(
+                        &cloc,
+                        format!("a second <{}> in the sensor", child.tag_name().name()),
+                    ));
                 }
                 other => return Err(unexpected_child(&p, other, &cloc)),
             }
@@ -1214,7 +1308,10 @@ impl Loader {
         let height = p.int("height", 576)?;
         for (name, v) in [("width", width), ("height", height)] {
             if !(1..=1 << 20).contains(&v) {
-                return Err(err(&p.at, format!("film {name} must be in 1..=1048576, found {v}")));
+                return Err(err(
+                    &p.at,
+                    format!("film {name} must be in 1..=1048576, found {v}"),
+                ));
             }
         }
         for name in ["pixel_format", "component_format", "file_format"] {
@@ -1228,7 +1325,7 @@ impl Loader {
             let cloc = cx.node_loc(child);
             match child.tag_name().name() {
                 "rfilter" if filter.is_none() => {
-                    let mut f = self.plugin(cx, child)?;
+                    let f = self.plugin(cx, child)?;
                     match f.ty.as_str() {
                         "box" => {
                             f.no_children()?;
@@ -1238,7 +1335,17 @@ impl Loader {
                             self.warn(&f.at, format_args!("rfilter \"{}\" replaced by box (pathlog: each sample belongs to one pixel)", f.ty));
                         }
                         _ => {
-                            return Err(unknown_type(&f, &["box", "gaussian", "tent", "lanczos", "mitchell", "catmullrom"]));
+                            return Err(unknown_type(
+                                &f,
+                                &[
+                                    "box",
+                                    "gaussian",
+                                    "tent",
+                                    "lanczos",
+                                    "mitchell",
+                                    "catmullrom",
+                                ],
+                            ));
                         }
                     }
                     filter = Some(FilterDesc::Box);
@@ -1263,12 +1370,24 @@ impl Loader {
         match p.ty.as_str() {
             "independent" | "stratified" => {}
             "multijitter" | "orthogonal" | "ldsampler" => {
-                self.warn(&p.at, format_args!("sampler \"{}\": pathlog uses its own sampler; only sample_count is used", p.ty));
+                self.warn(
+                    &p.at,
+                    format_args!(
+                        "sampler \"{}\": pathlog uses its own sampler; only sample_count is used",
+                        p.ty
+                    ),
+                );
             }
             _ => {
                 return Err(unknown_type(
                     &p,
-                    &["independent", "stratified", "multijitter", "orthogonal", "ldsampler"],
+                    &[
+                        "independent",
+                        "stratified",
+                        "multijitter",
+                        "orthogonal",
+                        "ldsampler",
+                    ],
                 ));
             }
         }
@@ -1288,7 +1407,12 @@ impl Loader {
     }
 
     /// Parses a bsdf element, appends it (after any nested bsdf) and returns its index.
-    fn bsdf(&mut self, cx: &FileCx, node: Node, parent_label: Option<&str>) -> Result<usize, SceneError> {
+    fn bsdf(
+        &mut self,
+        cx: &FileCx,
+        node: Node,
+        parent_label: Option<&str>,
+    ) -> Result<usize, SceneError> {
         let mut p = self.plugin(cx, node)?;
         const TYPES: &[&str] = &[
             "diffuse",
@@ -1310,6 +1434,7 @@ impl Loader {
             None => format!("{ty}_{next}"),
         })?;
         let one = Vec3::ONE;
+        let mut twosided_ref: Option<(String, SrcLoc)> = None;
         let kind = match p.ty.as_str() {
             "diffuse" => BsdfKind::Diffuse {
                 reflectance: p.color("reflectance", Vec3::splat(0.5))?,
@@ -1394,7 +1519,10 @@ impl Loader {
                 let nonlinear = p.bool("nonlinear", false)?;
                 if p.ty == "roughplastic" {
                     if let Some(l) = p.loc_of_opt("alpha_u").or(p.loc_of_opt("alpha_v")) {
-                        return Err(err(&l, "roughplastic is isotropic: use alpha, not alpha_u/alpha_v"));
+                        return Err(err(
+                            &l,
+                            "roughplastic is isotropic: use alpha, not alpha_u/alpha_v",
+                        ));
                     }
                     let alpha = p.float("alpha", 0.1)?;
                     let distribution = p.distribution()?;
@@ -1422,10 +1550,9 @@ impl Loader {
                 // twosided: exactly one nested bsdf or ref.
                 let children = std::mem::take(&mut p.children);
                 let mut inner = None;
-                let mut inner_ref = None;
                 for child in children {
                     let cloc = cx.node_loc(child);
-                    if inner.is_some() || inner_ref.is_some() {
+                    if inner.is_some() || twosided_ref.is_some() {
                         return Err(err(
                             &cloc,
                             "twosided with two different bsdfs (front and back) is not supported; give one bsdf",
@@ -1435,15 +1562,18 @@ impl Loader {
                         "bsdf" => {
                             let i = self.bsdf(cx, child, Some(&label))?;
                             if matches!(self.bsdfs[i].kind, BsdfKind::TwoSided { .. }) {
-                                return Err(err(&cloc, "a twosided bsdf cannot contain another twosided"));
+                                return Err(err(
+                                    &cloc,
+                                    "a twosided bsdf cannot contain another twosided",
+                                ));
                             }
                             inner = Some(i);
                         }
-                        "ref" => inner_ref = Some(self.reference(cx, child)?),
+                        "ref" => twosided_ref = Some(self.reference(cx, child)?),
                         other => return Err(unexpected_child(&p, other, &cloc)),
                     }
                 }
-                match (inner, &inner_ref) {
+                match (inner, &twosided_ref) {
                     (Some(i), _) => BsdfKind::TwoSided { inner: i },
                     (None, Some(_)) => BsdfKind::TwoSided { inner: usize::MAX },
                     (None, None) => {
@@ -1458,19 +1588,17 @@ impl Loader {
         if let Some(id) = &p.id {
             self.register_id(id, ObjKind::Bsdf, index, &p.at)?;
         }
-        if let BsdfKind::TwoSided { inner: usize::MAX } = kind {
-            // Resolved in `finish`; only reached with a ref child.
-        }
         self.bsdfs.push(BsdfDesc {
             id: p.id.clone(),
             label,
             kind,
             at: p.at.clone(),
         });
-        if let Some(pending) = self.pending_twosided.take() {
+        if let Some((id, at)) = twosided_ref {
+            // The placeholder inner index is replaced in `finish`.
             self.pending.push(PendingRef {
-                id: pending.0,
-                at: pending.1,
+                id,
+                at,
                 fixup: Fixup::TwoSidedInner { bsdf: index },
             });
         }
@@ -1486,12 +1614,10 @@ impl Loader {
     }
 
     /// A `<ref id=…/>` child: returns the id and where it is.
-    fn reference(&mut self, cx: &FileCx, node: Node) -> Result<(String, SrcLoc), SceneError> {
+    fn reference(&self, cx: &FileCx, node: Node) -> Result<(String, SrcLoc), SceneError> {
         self.check_attributes(cx, node, &["id", "name"])?;
         let (id, _) = self.required_attr(cx, node, "id")?;
-        let loc = cx.node_loc(node);
-        self.pending_twosided = Some((id.clone(), loc.clone()));
-        Ok((id, loc))
+        Ok((id, cx.node_loc(node)))
     }
 
     fn shape(&mut self, cx: &FileCx, node: Node) -> Result<(), SceneError> {
@@ -1510,31 +1636,49 @@ impl Loader {
             "sphere" => {
                 let center = p.point("center", Vec3::ZERO)?;
                 let radius = p.float("radius", 1.0)?;
-                if !(radius > 0.0) {
-                    return Err(err(&p.at, format!("sphere radius must be > 0, found {radius}")));
+                if radius.is_nan() || radius <= 0.0 {
+                    return Err(err(
+                        &p.at,
+                        format!("sphere radius must be > 0, found {radius}"),
+                    ));
                 }
                 ShapeKind::Sphere { center, radius }
             }
             _ => {
                 let floc = p.loc_of_opt("filename").ok_or_else(|| {
-                    err(&p.at, format!("<shape type=\"{}\"> needs a string property \"filename\"", p.ty))
+                    err(
+                        &p.at,
+                        format!(
+                            "<shape type=\"{}\"> needs a string property \"filename\"",
+                            p.ty
+                        ),
+                    )
                 })?;
                 let file = p.string("filename", "")?;
                 let path = cx.dir().join(&file);
                 if !path.is_file() {
                     return Err(err(
                         &floc,
-                        format!("mesh file \"{file}\" not found (resolved to {})", path.display()),
+                        format!(
+                            "mesh file \"{file}\" not found (resolved to {})",
+                            path.display()
+                        ),
                     ));
                 }
                 let fnloc = p.loc_of("face_normals");
                 if p.bool("face_normals", false)? {
-                    return Err(err(&fnloc, "face_normals=true is not supported yet (pathlog uses the mesh's vertex normals)"));
+                    return Err(err(
+                        &fnloc,
+                        "face_normals=true is not supported yet (pathlog uses the mesh's vertex normals)",
+                    ));
                 }
                 if p.ty == "obj" {
                     if let Some(prop) = p.take("flip_tex_coords") {
                         let at = prop.at.clone();
-                        self.warn(&at, "obj \"flip_tex_coords\" ignored (pathlog's subset has no textures)");
+                        self.warn(
+                            &at,
+                            "obj \"flip_tex_coords\" ignored (pathlog's subset has no textures)",
+                        );
                     }
                     ShapeKind::Obj { path }
                 } else {
@@ -1554,12 +1698,10 @@ impl Loader {
                     return Err(err(&cloc, "a shape has at most one bsdf"));
                 }
                 "bsdf" => bsdf = Some(self.bsdf(cx, child, None)?),
-                "ref" => {
-                    let r = self.reference(cx, child)?;
-                    self.pending_twosided = None;
-                    bsdf_ref = Some(r);
+                "ref" => bsdf_ref = Some(self.reference(cx, child)?),
+                "emitter" if emitter.is_some() => {
+                    return Err(err(&cloc, "a shape has at most one emitter"));
                 }
-                "emitter" if emitter.is_some() => return Err(err(&cloc, "a shape has at most one emitter")),
                 "emitter" => {
                     let e = self.emitter(cx, child, Some(&label))?;
                     if !matches!(e.kind, EmitterKind::Area { .. }) {
@@ -1597,7 +1739,12 @@ impl Loader {
         Ok(())
     }
 
-    fn emitter(&mut self, cx: &FileCx, node: Node, shape_label: Option<&str>) -> Result<EmitterDesc, SceneError> {
+    fn emitter(
+        &mut self,
+        cx: &FileCx,
+        node: Node,
+        shape_label: Option<&str>,
+    ) -> Result<EmitterDesc, SceneError> {
         let mut p = self.plugin(cx, node)?;
         const TYPES: &[&str] = &["area", "point", "constant"];
         if !TYPES.contains(&p.ty.as_str()) {
@@ -1619,7 +1766,10 @@ impl Loader {
             _ => {
                 let position = if p.has("position") {
                     if p.has("to_world") {
-                        return Err(err(&p.at, "point emitter: specify either position or to_world, not both"));
+                        return Err(err(
+                            &p.at,
+                            "point emitter: specify either position or to_world, not both",
+                        ));
                     }
                     p.point("position", Vec3::ZERO)?
                 } else {
@@ -1725,7 +1875,10 @@ impl Plugin<'_, '_> {
     }
 
     fn loc_of_opt(&self, name: &str) -> Option<SrcLoc> {
-        self.props.iter().find(|p| p.name == name).map(|p| p.at.clone())
+        self.props
+            .iter()
+            .find(|p| p.name == name)
+            .map(|p| p.at.clone())
     }
 
     fn float(&mut self, name: &str, default: f32) -> Result<f32, SceneError> {
@@ -1816,15 +1969,21 @@ impl Plugin<'_, '_> {
                         let names: Vec<&str> = NAMED_IORS.iter().map(|(n, _)| *n).collect();
                         return Err(err(
                             &p.at,
-                            format!("unknown IOR name \"{s}\" for \"{name}\"; known: {}", names.join(", ")),
+                            format!(
+                                "unknown IOR name \"{s}\" for \"{name}\"; known: {}",
+                                names.join(", ")
+                            ),
                         ));
                     }
                 },
                 other => return Err(wrong_type(p, "float or string", other)),
             },
         };
-        if !(v > 0.0) {
-            return Err(err(&self.loc_of(name), format!("\"{name}\" must be > 0, found {v}")));
+        if v.is_nan() || v <= 0.0 {
+            return Err(err(
+                &self.loc_of(name),
+                format!("\"{name}\" must be > 0, found {v}"),
+            ));
         }
         Ok(v)
     }
@@ -1833,7 +1992,10 @@ impl Plugin<'_, '_> {
     fn alpha_uv(&mut self) -> Result<(f32, f32), SceneError> {
         let (has_u, has_v) = (self.has("alpha_u"), self.has("alpha_v"));
         if self.has("alpha") && (has_u || has_v) {
-            return Err(err(&self.loc_of("alpha"), "specify either alpha or alpha_u/alpha_v, not both"));
+            return Err(err(
+                &self.loc_of("alpha"),
+                "specify either alpha or alpha_u/alpha_v, not both",
+            ));
         }
         if has_u != has_v {
             let l = self.loc_of(if has_u { "alpha_u" } else { "alpha_v" });
@@ -1853,7 +2015,10 @@ impl Plugin<'_, '_> {
         match d.to_ascii_lowercase().as_str() {
             "beckmann" => Ok(Distribution::Beckmann),
             "ggx" => Ok(Distribution::Ggx),
-            _ => Err(err(&l, format!("distribution \"{d}\" must be \"beckmann\" or \"ggx\""))),
+            _ => Err(err(
+                &l,
+                format!("distribution \"{d}\" must be \"beckmann\" or \"ggx\""),
+            )),
         }
     }
 
@@ -1951,7 +2116,12 @@ fn parse_list(s: &str, loc: &SrcLoc) -> Result<Vec<f64>, SceneError> {
             t.parse::<f64>()
                 .ok()
                 .filter(|v| v.is_finite())
-                .ok_or_else(|| err(loc, format!("could not parse floating point value \"{t}\" in \"{s}\"")))
+                .ok_or_else(|| {
+                    err(
+                        loc,
+                        format!("could not parse floating point value \"{t}\" in \"{s}\""),
+                    )
+                })
         })
         .collect()
 }
