@@ -59,6 +59,29 @@ pub struct PixelData {
     pub entries: Vec<Entry>,
 }
 
+impl PixelData {
+    /// Equality with colours compared bit for bit (so NaN equals the same NaN, and -0 is
+    /// not 0): what "read back exactly" means for a log.
+    pub fn bit_eq(&self, other: &PixelData) -> bool {
+        self.pixel == other.pixel
+            && self.samples == other.samples
+            && self.entries.len() == other.entries.len()
+            && self.entries.iter().zip(&other.entries).all(|(e, f)| {
+                e.node == f.node
+                    && e.sample == f.sample
+                    && e.rgb
+                        .iter()
+                        .zip(f.rgb)
+                        .all(|(u, v)| u.to_bits() == v.to_bits())
+            })
+    }
+}
+
+/// [`PixelData::bit_eq`] over two lists.
+pub fn pixels_bit_eq(a: &[PixelData], b: &[PixelData]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.bit_eq(y))
+}
+
 /// Counts of what a builder was given.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct ValueCounts {
@@ -750,20 +773,7 @@ mod tests {
     }
 
     fn same(a: &[PixelData], b: &[PixelData]) -> bool {
-        a.len() == b.len()
-            && a.iter().zip(b).all(|(x, y)| {
-                x.pixel == y.pixel
-                    && x.samples == y.samples
-                    && x.entries.len() == y.entries.len()
-                    && x.entries.iter().zip(&y.entries).all(|(e, f)| {
-                        e.node == f.node
-                            && e.sample == f.sample
-                            && e.rgb
-                                .iter()
-                                .zip(f.rgb)
-                                .all(|(u, v)| u.to_bits() == v.to_bits())
-                    })
-            })
+        pixels_bit_eq(a, b)
     }
 
     #[test]

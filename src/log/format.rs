@@ -82,7 +82,7 @@ pub enum BlockCodec {
 }
 
 /// The default is [`BlockCodec::Raw`]: measured in `benches/log.rs`, raw blocks read and
-/// decode 4.6× faster than zstd level 1 for 1.3× the bytes (see docs/log-format.md §8), and
+/// decode 8.3× faster than zstd level 1 for 1.3× the bytes (see docs/log-format.md §8), and
 /// re-querying a finished render is what logs are for.
 impl Default for BlockCodec {
     fn default() -> Self {

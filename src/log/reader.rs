@@ -1488,20 +1488,7 @@ mod tests {
     }
 
     fn same_bits(a: &[PixelData], b: &[PixelData]) -> bool {
-        a.len() == b.len()
-            && a.iter().zip(b).all(|(x, y)| {
-                x.pixel == y.pixel
-                    && x.samples == y.samples
-                    && x.entries.len() == y.entries.len()
-                    && x.entries.iter().zip(&y.entries).all(|(e, f)| {
-                        e.node == f.node
-                            && e.sample == f.sample
-                            && e.rgb
-                                .iter()
-                                .zip(f.rgb)
-                                .all(|(u, v)| u.to_bits() == v.to_bits())
-                    })
-            })
+        crate::log::block::pixels_bit_eq(a, b)
     }
 
     fn tmp(dir: &str) -> PathBuf {
