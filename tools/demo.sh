@@ -27,3 +27,9 @@ echo "How GI is read:"
 echo
 echo "Why a path is not direct diffuse lighting:"
 "$bin" check --explain 'C<RD>L' "C<RD'floor''mwhite'><RD'tall_box''mwhite'><L'ceiling_light'>"
+echo
+echo "A log written as a third-party renderer would (examples/write_log.rs):"
+log=$(mktemp -d)/example.plog
+cargo run --release --quiet --example write_log -- "$log"
+"$bin" info "$log"
+"$bin" verify "$log"
