@@ -5,4 +5,5 @@
 //! - [`scene`]: loads a documented subset of Mitsuba 3's XML scene format into a
 //!   [`scene::SceneDesc`] (see `docs/scene-reference.md`).
 
+pub mod bsdf;
 pub mod scene;
