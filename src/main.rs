@@ -340,13 +340,19 @@ fn run_check(a: CheckArgs) -> Result<(), Failure> {
     warnings.extend(compiled.warnings);
     print_warnings(&warnings, &text);
     let set = compiled.set;
+    let explainer = if a.explain {
+        Some(
+            set.explainer(0, &alphabet)
+                .map_err(|e| bad_input(e.to_string()))?,
+        )
+    } else {
+        None
+    };
     let mut rows = Vec::new();
     for p in &paths {
         let matched = set.matches_one(0, p.events());
-        let explain = if a.explain && !matched {
-            let ex = set
-                .explain(0, p.events(), &alphabet)
-                .map_err(|e| bad_input(e.to_string()))?;
+        let explain = if let (Some(explainer), false) = (&explainer, matched) {
+            let ex = explainer.explain(p.events());
             Some(ExplainJson {
                 failed_event: ex.failed_at.map(|i| {
                     let mut s = String::new();

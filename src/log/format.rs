@@ -49,6 +49,27 @@ pub fn crc32(bytes: &[u8]) -> u32 {
     crc32fast::hash(bytes)
 }
 
+/// Writes the CRC of a fixed structure's bytes `0..len-4` into its last 4 bytes.
+fn seal(b: &mut [u8]) {
+    let n = b.len() - 4;
+    let c = crc32(&b[..n]);
+    b[n..].copy_from_slice(&c.to_le_bytes());
+}
+
+/// Checks the CRC that [`seal`] wrote into a fixed structure of `len` bytes at the start of
+/// `b` (the caller has checked that `b` holds `len` bytes).
+fn check_seal(b: &[u8], len: usize, offset: u64) -> Result<(), LogError> {
+    let stored = u32_at(b, len - 4);
+    let computed = crc32(&b[..len - 4]);
+    if stored != computed {
+        return Err(LogError::new(
+            LogErrorKind::BadCrc { stored, computed },
+            offset,
+        ));
+    }
+    Ok(())
+}
+
 /// What is stored per pixel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 pub enum LogMode {
@@ -212,8 +233,7 @@ impl SectionFrame {
         b[8..16].copy_from_slice(&self.stored_len.to_le_bytes());
         b[16..24].copy_from_slice(&self.raw_len.to_le_bytes());
         b[24..28].copy_from_slice(&self.crc.to_le_bytes());
-        let c = crc32(&b[0..28]);
-        b[28..32].copy_from_slice(&c.to_le_bytes());
+        seal(&mut b);
         b
     }
 
@@ -227,14 +247,7 @@ impl SectionFrame {
                 offset,
             ));
         }
-        let stored = u32_at(b, 28);
-        let computed = crc32(&b[0..28]);
-        if stored != computed {
-            return Err(LogError::new(
-                LogErrorKind::BadCrc { stored, computed },
-                offset,
-            ));
-        }
+        check_seal(b, FRAME_LEN, offset)?;
         if b[0..4] != kind {
             return Err(LogError::inconsistent(
                 format!(
@@ -300,8 +313,7 @@ impl BlockHeader {
         b[48..52].copy_from_slice(&self.n_escapes.to_le_bytes());
         b[52..56].copy_from_slice(&self.pixel_col_len.to_le_bytes());
         b[56..60].copy_from_slice(&self.payload_crc.to_le_bytes());
-        let c = crc32(&b[0..60]);
-        b[60..64].copy_from_slice(&c.to_le_bytes());
+        seal(&mut b);
         b
     }
 
@@ -323,14 +335,7 @@ impl BlockHeader {
                 offset,
             ));
         }
-        let stored = u32_at(b, 60);
-        let computed = crc32(&b[0..60]);
-        if stored != computed {
-            return Err(LogError::new(
-                LogErrorKind::BadCrc { stored, computed },
-                offset,
-            ));
-        }
+        check_seal(b, BLOCK_HEADER_LEN, offset)?;
         let h = BlockHeader {
             index: u32_at(b, 4),
             codec: b[8],
@@ -383,8 +388,7 @@ impl Footer {
         b[40..48].copy_from_slice(&self.n_blocks.to_le_bytes());
         b[48..56].copy_from_slice(&self.file_len.to_le_bytes());
         b[56..60].copy_from_slice(&VERSION.to_le_bytes());
-        let c = crc32(&b[0..60]);
-        b[60..64].copy_from_slice(&c.to_le_bytes());
+        seal(&mut b);
         b
     }
 
@@ -395,14 +399,7 @@ impl Footer {
                 offset,
             ));
         }
-        let stored = u32_at(b, 60);
-        let computed = crc32(&b[0..60]);
-        if stored != computed {
-            return Err(LogError::new(
-                LogErrorKind::BadCrc { stored, computed },
-                offset,
-            ));
-        }
+        check_seal(b, FOOTER_LEN, offset)?;
         let version = u32_at(b, 56);
         if version != VERSION {
             return Err(LogError::new(LogErrorKind::UnknownVersion(version), offset));

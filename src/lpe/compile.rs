@@ -419,7 +419,7 @@ impl<'a> Lowerer<'a> {
 
     /// The values slot A/B/C must take for `r` to hold, as (A, material) sets: the label
     /// holds when A ∈ first, or B ∈ second, or C ∈ second.
-    fn ref_values(&mut self, r: &LabelRef, part: Part) -> (Vec<u32>, Vec<u32>) {
+    fn ref_values(&self, r: &LabelRef, part: Part) -> (Vec<u32>, Vec<u32>) {
         let a = self.alphabet;
         let obj = a.objects.get(&r.name).map(|i| i + 1);
         let light = a.lights.get(&r.name).map(|i| i + 1);
@@ -435,7 +435,7 @@ impl<'a> Lowerer<'a> {
         }
     }
 
-    fn clause_products(&mut self, c: &LabelClause, part: Part, dom: &Product) -> Vec<Product> {
+    fn clause_products(&self, c: &LabelClause, part: Part, dom: &Product) -> Vec<Product> {
         match c {
             LabelClause::AnyOf(refs) => {
                 let mut out = Vec::new();

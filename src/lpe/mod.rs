@@ -19,7 +19,9 @@ pub mod reference;
 pub mod set;
 
 pub use ast::{Dialect, PathExpr};
-pub use set::{CompileError, CompileOptions, Compiled, Cursor, Explanation, LpeSet, LpeSpec};
+pub use set::{
+    CompileError, CompileOptions, Compiled, Cursor, Explainer, Explanation, LpeSet, LpeSpec,
+};
 
 use crate::event::Alphabet;
 

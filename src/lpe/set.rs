@@ -474,19 +474,22 @@ impl LpeSet {
         path: &[Event],
         alphabet: &Alphabet,
     ) -> Result<Explanation, CompileError> {
-        let x = &self.exprs[i];
-        let oracle = Oracle::build(self, x, alphabet)?;
-        let mut ex = oracle.explain(path, alphabet);
-        if !ex.matched && x.lights.is_some() {
-            let mut c = self.start();
-            for e in path {
-                self.step(&mut c, e);
-            }
-            let leaf = self.leaf_matches(&c);
-            ex.excluded_by_light_select =
-                x.tree.eval(&|l| bit(&leaf, l)) && !self.light_ok(x, path.last());
-        }
-        Ok(ex)
+        Ok(self.explainer(i, alphabet)?.explain(path))
+    }
+
+    /// Builds the analysis behind [`LpeSet::explain`] once, for explaining many paths of
+    /// expression `i`.
+    pub fn explainer<'s>(
+        &'s self,
+        i: usize,
+        alphabet: &'s Alphabet,
+    ) -> Result<Explainer<'s>, CompileError> {
+        Ok(Explainer {
+            set: self,
+            expr: i,
+            alphabet,
+            oracle: Oracle::build(self, &self.exprs[i], alphabet)?,
+        })
     }
 
     /// Whether expression `i` can match any complete path over this alphabet (with its
@@ -624,16 +627,16 @@ fn reachable_states(dfa: &dense::DFA<Vec<u32>>, start: StateID) -> Vec<StateID> 
         .representatives(0..=255)
         .filter_map(|u| u.as_u8())
         .collect();
-    let mut seen: HashMap<StateID, ()> = HashMap::new();
+    let mut seen: std::collections::HashSet<StateID> = std::collections::HashSet::new();
     let mut order = vec![start];
-    seen.insert(start, ());
+    seen.insert(start);
     let mut k = 0;
     while k < order.len() {
         let s = order[k];
         k += 1;
         for &b in &reps {
             let t = dfa.next_state(s, b);
-            if seen.insert(t, ()).is_none() {
+            if seen.insert(t) {
                 order.push(t);
             }
         }
@@ -643,6 +646,32 @@ fn reachable_states(dfa: &dense::DFA<Vec<u32>>, start: StateID) -> Vec<StateID> 
 
 // ---------------------------------------------------------------------------------------
 // Explain: exact "can any completion still match" analysis.
+
+/// Explains paths for one expression of a set (see [`LpeSet::explainer`]).
+pub struct Explainer<'s> {
+    set: &'s LpeSet,
+    expr: usize,
+    alphabet: &'s Alphabet,
+    oracle: Oracle,
+}
+
+impl Explainer<'_> {
+    /// Why the expression does or does not match `path`.
+    pub fn explain(&self, path: &[Event]) -> Explanation {
+        let (set, x) = (self.set, &self.set.exprs[self.expr]);
+        let mut ex = self.oracle.explain(path, self.alphabet);
+        if !ex.matched && x.lights.is_some() {
+            let mut c = set.start();
+            for e in path {
+                set.step(&mut c, e);
+            }
+            let leaf = set.leaf_matches(&c);
+            ex.excluded_by_light_select =
+                x.tree.eval(&|l| bit(&leaf, l)) && !set.light_ok(x, path.last());
+        }
+        ex
+    }
+}
 
 /// The result of [`LpeSet::explain`].
 #[derive(Debug, Clone, serde::Serialize)]
