@@ -21,6 +21,8 @@
 pub mod diag;
 pub mod eval;
 pub mod event;
+pub mod image;
 pub mod log;
 pub mod lpe;
+#[cfg(feature = "trace")]
 pub mod trace;

@@ -2,6 +2,8 @@
 //! library.
 
 use std::io::Write;
+
+mod cli;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
@@ -104,6 +106,18 @@ that are still intact are listed with their pixel ranges, and the number of pixe
 Exit status: 0 intact, 1 damaged or unreadable, 2 malformed command line."
     )]
     Verify(VerifyArgs),
+    /// Evaluate expressions from logs into multi-layer EXR images.
+    Eval(cli::eval::EvalArgs),
+    /// Show which event strings a pixel's (or region's) light came from, and why an expression took them or not.
+    Explain(cli::eval::ExplainArgs),
+    /// List the distinct event strings of a log with their energy and entry counts.
+    Strings(cli::eval::StringsArgs),
+    /// Render a Mitsuba 3 XML scene, logging every contribution with its event string.
+    #[cfg(feature = "trace")]
+    Render(cli::render::RenderArgs),
+    /// Render the bundled Cornell box, evaluate every preset, and say what to try next.
+    #[cfg(feature = "trace")]
+    Demo(cli::render::DemoArgs),
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -227,6 +241,13 @@ fn main() -> ExitCode {
         Command::Presets(a) => run_presets(a),
         Command::Info(a) => run_info(a),
         Command::Verify(a) => run_verify(a),
+        Command::Eval(a) => cli::eval::run_eval(a),
+        Command::Explain(a) => cli::eval::run_explain(a),
+        Command::Strings(a) => cli::eval::run_strings(a),
+        #[cfg(feature = "trace")]
+        Command::Render(a) => cli::render::run_render(a),
+        #[cfg(feature = "trace")]
+        Command::Demo(a) => cli::render::run_demo(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,3 @@
+//! Evaluator benchmark (issue 5). Not yet written.
+
+fn main() {}
