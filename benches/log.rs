@@ -92,7 +92,7 @@ fn write(dir: &std::path::Path, colour: ColourCodec, codec: BlockCodec) -> (Path
                         let r = hash(seed ^ (u64::from(k) << 40));
                         let mut e = Event::new(
                             EventType::Reflect,
-                            if r % 5 == 0 {
+                            if r.is_multiple_of(5) {
                                 Scatter::Glossy
                             } else {
                                 Scatter::Diffuse

@@ -72,7 +72,7 @@ fn write_recipe(path: &Path, opts: WriterOptions) {
                             let mut e = Event::new(ty, sc);
                             e.object = Some(ObjectId((rk >> 8) as u32 % 3));
                             e.material = Some(MaterialId(0));
-                            if rk % 7 == 0 {
+                            if rk.is_multiple_of(7) {
                                 e.lobe = Some(MaterialId(1));
                             }
                             node = w.trie().child(node, e);

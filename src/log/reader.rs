@@ -315,7 +315,7 @@ fn read_section<'a>(
     what: &str,
 ) -> Result<(Cow<'a, [u8]>, u64), LogError> {
     let end = end.min(b.len() as u64);
-    if offset % ALIGN != 0 {
+    if !offset.is_multiple_of(ALIGN) {
         return Err(LogError::inconsistent(
             format!("the {what} section is not 64-byte aligned"),
             offset,

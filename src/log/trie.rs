@@ -281,7 +281,7 @@ impl PathTrie {
     /// on the path from the root to the node before it), valid events, label ids inside the
     /// alphabet's tables. `offset` is the section's file offset, for errors.
     pub fn decode(b: &[u8], alphabet: &Alphabet, offset: u64) -> Result<PathTrie, LogError> {
-        if b.len() % 21 != 0 || b.is_empty() {
+        if !b.len().is_multiple_of(21) || b.is_empty() {
             return Err(LogError::inconsistent(
                 format!("trie section of {} bytes is not 21 bytes per node", b.len()),
                 offset,
