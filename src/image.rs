@@ -1,3 +1,256 @@
 //! Multi-layer EXR output shared by the evaluator and the tracer's beauty image.
 //!
-//! Not yet implemented.
+//! One single-part scan-line file (increasing line order) whose channels are `R`, `G`, `B` for a plain (unnamed)
+//! layer and `name.R`, `name.G`, `name.B` for each named layer — the layout OpenEXR and
+//! OpenImageIO read as layers. String attributes go into the header. The file is written
+//! under a temporary name in the same folder and renamed, so a failed or interrupted write
+//! never leaves a partial image under the final name.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use exr::prelude::{
+    AnyChannel, AnyChannels, AttributeValue, Encoding, FlatSamples, Image, ImageAttributes,
+    IntegerBounds, Layer as ExrLayer, LayerAttributes, ReadChannels, ReadLayers, Text,
+    WritableImage, f16, read,
+};
+use smallvec::SmallVec;
+
+/// One RGB layer to write.
+#[derive(Debug, Clone, Copy)]
+pub struct Layer<'a> {
+    /// `None`: the plain `R`, `G`, `B` channels (at most one such layer); otherwise the
+    /// channels `name.R`, `name.G`, `name.B`.
+    pub name: Option<&'a str>,
+    /// `width × height` pixels, row-major, top row first.
+    pub pixels: &'a [[f32; 3]],
+}
+
+/// EXR compression.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Compression {
+    None,
+    Rle,
+    /// ZIP over blocks of 16 scan lines (lossless, small, slow to write).
+    Zip,
+    /// PIZ wavelet (lossless, fast for noisy renders). The default.
+    #[default]
+    Piz,
+}
+
+/// How the file is written.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ExrOptions {
+    /// Half-float channels instead of f32 (values above 65504 become infinite). Default:
+    /// false.
+    pub half: bool,
+    /// Default: [`Compression::Piz`].
+    pub compression: Compression,
+}
+
+/// Why an image could not be written or read. Every variant names the file.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum ImageError {
+    #[error("{path}: {detail}")]
+    Invalid { path: String, detail: String },
+    #[error("{path}: cannot write the EXR image: {detail}")]
+    Write { path: String, detail: String },
+    #[error("{path}: cannot read the EXR image: {detail}")]
+    Read { path: String, detail: String },
+}
+
+/// Whether `name` may prefix EXR channels here: ASCII letters, digits, `_`, `-`; not empty.
+fn layer_name_ok(name: &str) -> bool {
+    !name.is_empty()
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+}
+
+fn text(s: &str) -> Text {
+    // EXR strings are byte strings; UTF-8 is what OpenEXR and OpenImageIO expect in them.
+    Text::from_slice_unchecked(s.as_bytes())
+}
+
+/// Writes `layers` (each `width × height` pixels) and the string `attributes` to `path`.
+///
+/// # Errors
+/// [`ImageError::Invalid`] for an empty image, a pixel buffer of the wrong size, a bad or
+/// repeated layer name, more than one plain layer, no layers, or an attribute name that is
+/// not printable ASCII; [`ImageError::Write`] if the file cannot be written.
+pub fn write_exr(
+    path: &Path,
+    width: u32,
+    height: u32,
+    layers: &[Layer<'_>],
+    attributes: &[(String, String)],
+    opts: &ExrOptions,
+) -> Result<(), ImageError> {
+    let shown = path.display().to_string();
+    let invalid = |detail: String| ImageError::Invalid {
+        path: shown.clone(),
+        detail,
+    };
+    if width == 0 || height == 0 {
+        return Err(invalid(format!("the image is empty ({width} × {height})")));
+    }
+    if layers.is_empty() {
+        return Err(invalid("no layers to write".into()));
+    }
+    let n = width as usize * height as usize;
+    let mut seen: Vec<Option<&str>> = Vec::new();
+    for l in layers {
+        if let Some(name) = l.name
+            && !layer_name_ok(name)
+        {
+            return Err(invalid(format!(
+                "layer name `{name}` may only contain ASCII letters, digits, `_` and `-`"
+            )));
+        }
+        if seen.contains(&l.name) {
+            return Err(invalid(match l.name {
+                Some(name) => format!("layer `{name}` is given twice"),
+                None => "more than one plain (unnamed) R,G,B layer".into(),
+            }));
+        }
+        seen.push(l.name);
+        if l.pixels.len() != n {
+            return Err(invalid(format!(
+                "layer `{}` has {} pixels, the image {width} × {height} needs {n}",
+                l.name.unwrap_or("(plain)"),
+                l.pixels.len()
+            )));
+        }
+    }
+    let mut other: HashMap<Text, AttributeValue> = HashMap::new();
+    for (k, v) in attributes {
+        if k.is_empty() || !k.chars().all(|c| c.is_ascii_graphic()) {
+            return Err(invalid(format!(
+                "attribute name `{k}` must be non-empty printable ASCII"
+            )));
+        }
+        other.insert(text(k), AttributeValue::Text(text(v)));
+    }
+
+    let mut channels: SmallVec<[AnyChannel<FlatSamples>; 4]> = SmallVec::new();
+    for l in layers {
+        for (c, suffix) in ["R", "G", "B"].iter().enumerate() {
+            let name = match l.name {
+                Some(n) => format!("{n}.{suffix}"),
+                None => (*suffix).to_string(),
+            };
+            let samples = if opts.half {
+                FlatSamples::F16(l.pixels.iter().map(|p| f16::from_f32(p[c])).collect())
+            } else {
+                FlatSamples::F32(l.pixels.iter().map(|p| p[c]).collect())
+            };
+            channels.push(AnyChannel::new(text(&name), samples));
+        }
+    }
+    let encoding = Encoding {
+        compression: match opts.compression {
+            Compression::None => exr::compression::Compression::Uncompressed,
+            Compression::Rle => exr::compression::Compression::RLE,
+            Compression::Zip => exr::compression::Compression::ZIP16,
+            Compression::Piz => exr::compression::Compression::PIZ,
+        },
+        // Scan lines top to bottom: what compositing packages expect of a flat image.
+        blocks: exr::image::Blocks::ScanLines,
+        line_order: exr::meta::attribute::LineOrder::Increasing,
+    };
+    let size = (width as usize, height as usize);
+    let layer = ExrLayer::new(
+        size,
+        LayerAttributes::default(),
+        encoding,
+        AnyChannels::sort(channels),
+    );
+    let mut image_attributes = ImageAttributes::new(IntegerBounds::from_dimensions(size));
+    image_attributes.other = other;
+    let image = Image::new(image_attributes, layer);
+
+    let tmp = temp_sibling(path);
+    let result = image.write().to_file(&tmp);
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(ImageError::Write {
+            path: shown,
+            detail: e.to_string(),
+        });
+    }
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        ImageError::Write {
+            path: shown,
+            detail: e.to_string(),
+        }
+    })
+}
+
+fn temp_sibling(path: &Path) -> PathBuf {
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    name.push(format!(".tmp-{}", std::process::id()));
+    path.with_file_name(name)
+}
+
+/// An EXR file read back: every channel as f32 and the string attributes.
+#[derive(Debug, Clone, Default)]
+pub struct ExrContents {
+    pub width: u32,
+    pub height: u32,
+    /// Channel name → `width × height` values.
+    pub channels: BTreeMap<String, Vec<f32>>,
+    /// String attributes of the header (other attribute types are left out).
+    pub attributes: BTreeMap<String, String>,
+    /// Whether the channels are half floats (the first channel's type).
+    pub half: bool,
+}
+
+/// Reads every channel of the first part of an EXR file (for tests and tools).
+pub fn read_exr(path: &Path) -> Result<ExrContents, ImageError> {
+    let shown = path.display().to_string();
+    let image = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .first_valid_layer()
+        .all_attributes()
+        .from_file(path)
+        .map_err(|e| ImageError::Read {
+            path: shown,
+            detail: e.to_string(),
+        })?;
+    let layer = &image.layer_data;
+    let mut out = ExrContents {
+        width: layer.size.0 as u32,
+        height: layer.size.1 as u32,
+        ..ExrContents::default()
+    };
+    for (i, c) in layer.channel_data.list.iter().enumerate() {
+        if i == 0 {
+            out.half = matches!(c.sample_data, FlatSamples::F16(_));
+        }
+        out.channels
+            .insert(c.name.to_string(), c.sample_data.values_as_f32().collect());
+    }
+    let string_of = |v: &AttributeValue| match v {
+        AttributeValue::Text(t) => Some(String::from_utf8_lossy(t.as_slice()).into_owned()),
+        _ => None,
+    };
+    for (k, v) in image
+        .attributes
+        .other
+        .iter()
+        .chain(layer.attributes.other.iter())
+    {
+        if let Some(s) = string_of(v) {
+            out.attributes
+                .insert(String::from_utf8_lossy(k.as_slice()).into_owned(), s);
+        }
+    }
+    Ok(out)
+}

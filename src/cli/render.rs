@@ -1,19 +1,693 @@
 //! `pathlog render`, `pathlog demo`.
 
-use clap::Args;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
 
-use crate::Failure;
+use clap::{Args, ValueEnum};
+use serde::Serialize;
 
-#[derive(Args)]
-pub struct RenderArgs {}
+use pathlog::image::{Compression, ExrOptions, Layer, write_exr};
+use pathlog::log::format::{BlockCodec, ColourCodec, LogMode, ValuePolicy};
+use pathlog::log::{RenderInfo, WriterOptions};
+use pathlog::lpe::{self, Dialect, LpeSpec, presets};
+use pathlog::trace::render::{RenderError, RenderOptions, RenderOutput, compile_reference, render};
+use pathlog::trace::scene::load_scene;
+use pathlog::trace::world::World;
 
-#[derive(Args)]
-pub struct DemoArgs {}
+use crate::{Failure, bad_input, print_warnings};
 
-pub fn run_render(_a: RenderArgs) -> Result<(), Failure> {
-    Err(crate::bad_input("render: not implemented yet".into()))
+#[derive(Clone, Copy, ValueEnum)]
+pub enum LogModeArg {
+    /// Per pixel, one entry per distinct path (lossless for every LPE).
+    Aggregated,
+    /// Every contribution with its sample index.
+    Samples,
 }
 
-pub fn run_demo(_a: DemoArgs) -> Result<(), Failure> {
-    Err(crate::bad_input("demo: not implemented yet".into()))
+#[derive(Clone, Copy, ValueEnum)]
+pub enum ColourArg {
+    /// Exact f32 colours.
+    F32,
+    /// Half floats with an exact-f32 escape list for values f16 cannot hold.
+    F16,
+}
+
+#[derive(Args)]
+#[command(
+    long_about = "Render a Mitsuba 3 XML scene (the subset in docs/scene-reference.md) with a \
+unidirectional path tracer (NEE + MIS, Russian roulette) and write every light contribution \
+with the event string of its path to a log, so any light path expression can be evaluated \
+later with `pathlog eval` without rendering again.\n\n\
+Command-line options override the scene file; -D sets a `<default>` parameter as \
+Mitsuba's -D does. The render is deterministic for a seed, whatever --threads is: \
+--samples A..B renders exactly that slice of the full render's samples.\n\n\
+--reference-lpe accumulates expressions during the render, as an in-render LPE \
+accumulator would (DFA stepped per vertex); they are written as extra layers `name.R/G/B` \
+of the beauty EXR and are the oracle that `pathlog eval` is checked against.\n\n\
+Ctrl-C stops the render; nothing is written (the partial log is removed).",
+    after_help = "Examples:\n  pathlog render fixtures/cbox.xml --out cbox.plog --beauty cbox.exr --spp 64\n  \
+pathlog render fixtures/cbox.xml --no-log --beauty cbox.exr --max-depth 2\n  \
+pathlog render fixtures/cbox.xml --out cbox.plog --reference-lpe 'C<RD>L=direct' --reference-lpe gi\n\n\
+Exit status: 0 success, 1 render or write failure, 2 malformed input, 130 interrupted."
+)]
+pub struct RenderArgs {
+    /// The scene file (Mitsuba 3 XML).
+    pub scene: PathBuf,
+    /// The log to write (required unless --no-log).
+    #[arg(long, short = 'o', value_name = "LOG")]
+    pub out: Option<PathBuf>,
+    /// Also write the beauty image (and the reference layers) to this EXR.
+    #[arg(long, value_name = "EXR")]
+    pub beauty: Option<PathBuf>,
+    /// Samples per pixel (overrides the scene's sampler).
+    #[arg(long)]
+    pub spp: Option<u32>,
+    /// Render only the samples A..B (indices, B exclusive) of the --spp samples per pixel.
+    #[arg(long, value_name = "A..B", value_parser = parse_range)]
+    pub samples: Option<(u32, u32)>,
+    /// Longest path (Mitsuba's meaning: 1 = emitters seen directly, 2 = direct lighting,
+    /// -1 = unbounded up to 1024).
+    #[arg(long, allow_hyphen_values = true)]
+    pub max_depth: Option<i32>,
+    /// Random seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// What the log stores per pixel.
+    #[arg(long, value_enum, default_value = "aggregated")]
+    pub log_mode: LogModeArg,
+    /// How the log stores colours.
+    #[arg(long, value_enum, default_value = "f32")]
+    pub codec: ColourArg,
+    /// zstd level for the log's blocks (default: raw blocks, read in place).
+    #[arg(long, value_name = "LEVEL")]
+    pub zstd: Option<i32>,
+    /// Leave non-finite and negative contributions out of the log (they are counted).
+    #[arg(long)]
+    pub drop_invalid: bool,
+    /// Render without writing a log.
+    #[arg(long)]
+    pub no_log: bool,
+    /// Accumulate this expression (or preset) during the render into layer `name` of the
+    /// beauty EXR; repeatable.
+    #[arg(long, value_name = "EXPR[=name]")]
+    pub reference_lpe: Vec<String>,
+    /// Image width (overrides the film).
+    #[arg(long)]
+    pub width: Option<u32>,
+    /// Image height (overrides the film).
+    #[arg(long)]
+    pub height: Option<u32>,
+    /// Set a scene parameter: -D name=value.
+    #[arg(short = 'D', value_name = "NAME=VALUE", value_parser = parse_define)]
+    pub define: Vec<(String, String)>,
+    /// Print a JSON summary on stdout instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn parse_range(s: &str) -> Result<(u32, u32), String> {
+    let (a, b) = s
+        .split_once("..")
+        .ok_or_else(|| format!("`{s}`: expected A..B, e.g. 0..16"))?;
+    let a: u32 = a
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{a}` is not a sample index"))?;
+    let b: u32 = b
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{b}` is not a sample index"))?;
+    if a >= b {
+        return Err(format!("`{s}`: the range is empty"));
+    }
+    Ok((a, b))
+}
+
+fn parse_define(s: &str) -> Result<(String, String), String> {
+    let (n, v) = s
+        .split_once('=')
+        .ok_or_else(|| format!("`{s}`: expected name=value"))?;
+    if n.is_empty() || !n.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+        return Err(format!("`{n}` is not a parameter name"));
+    }
+    Ok((n.to_string(), v.to_string()))
+}
+
+/// A layer name: letters, digits, `_`, `-`; not empty.
+fn valid_layer_name(n: &str) -> bool {
+    !n.is_empty()
+        && n.chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+}
+
+/// `EXPR[=name]` or `PRESET[=name]` → (name, expression text).
+pub fn named_expression(arg: &str, k: usize) -> Result<(String, String), Failure> {
+    let (text, name) = match arg.rsplit_once('=') {
+        Some((t, n)) if valid_layer_name(n.trim()) => (t.trim(), Some(n.trim().to_string())),
+        _ => (arg.trim(), None),
+    };
+    let looks_like_preset = text
+        .chars()
+        .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | ':' | ',' | '-'))
+        && text.chars().next().is_some_and(|c| c.is_ascii_lowercase());
+    if looks_like_preset && let Ok(r) = presets::resolve(text) {
+        let name = name.unwrap_or_else(|| r.name.replace([':', ','], "_"));
+        return Ok((name, r.expr));
+    }
+    Ok((name.unwrap_or_else(|| format!("ref{k}")), text.to_string()))
+}
+
+#[derive(Serialize)]
+struct LogJson {
+    path: PathBuf,
+    bytes: u64,
+    entries: u64,
+    contributions: u64,
+    distinct_paths: u64,
+    trie_nodes: u64,
+    bytes_per_entry: f64,
+}
+
+#[derive(Serialize)]
+struct RenderJson {
+    scene: PathBuf,
+    width: u32,
+    height: u32,
+    spp: u32,
+    sample_range: (u32, u32),
+    max_depth: i32,
+    seed: u64,
+    threads: usize,
+    samples: u64,
+    render_seconds: f64,
+    samples_per_second: f64,
+    rays: u64,
+    shadow_rays: u64,
+    contributions: u64,
+    mean: [f64; 3],
+    log: Option<LogJson>,
+    beauty: Option<PathBuf>,
+    reference_layers: Vec<String>,
+}
+
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+fn install_ctrlc() {
+    // A second Ctrl-C while stopping exits at once (the temporary log is never under the
+    // final name, so nothing claims to be complete).
+    let _ = ctrlc::set_handler(|| {
+        if INTERRUPTED.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    });
+}
+
+fn progress_bar(total: u64, hidden: bool) -> indicatif::ProgressBar {
+    if hidden || !std::io::stderr().is_terminal() {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:40}] {percent:>3}% {human_pos}/{human_len} samples, {per_sec}, ETA {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar
+}
+
+fn mean(img: &[[f32; 3]]) -> [f64; 3] {
+    let mut m = [0f64; 3];
+    for p in img {
+        for c in 0..3 {
+            m[c] += f64::from(p[c]);
+        }
+    }
+    m.map(|v| v / img.len().max(1) as f64)
+}
+
+fn scene_hash(path: &Path) -> String {
+    match std::fs::read(path) {
+        Ok(b) => format!("crc32:{:08x}", crc32fast::hash(&b)),
+        Err(_) => String::new(),
+    }
+}
+
+/// The parts of a render the CLI and the demo share.
+pub struct Rendered {
+    pub out: RenderOutput,
+    pub reference_names: Vec<String>,
+}
+
+/// Loads, renders, and writes the beauty EXR; prints nothing but warnings and the bar.
+pub fn render_scene(a: &RenderArgs) -> Result<Rendered, Failure> {
+    if a.out.is_none() && !a.no_log {
+        return Err(bad_input(
+            "render: --out LOG is required (or --no-log to render without a log)".into(),
+        ));
+    }
+    if a.out.is_some() && a.no_log {
+        return Err(bad_input(
+            "render: --out and --no-log contradict each other".into(),
+        ));
+    }
+    let mut desc = load_scene(&a.scene, &a.define).map_err(|e| bad_input(e.to_string()))?;
+    for w in &desc.warnings {
+        eprintln!("warning: {w}");
+    }
+    if let Some(d) = a.max_depth {
+        if d < -1 {
+            return Err(bad_input(format!(
+                "render: --max-depth {d}: must be -1 or more"
+            )));
+        }
+        desc.integrator.max_depth = d;
+    }
+    if let Some(s) = a.spp {
+        desc.sensor.sample_count = s;
+    }
+    let spp = desc.sensor.sample_count;
+    if spp == 0 {
+        return Err(bad_input("render: 0 samples per pixel".into()));
+    }
+    let width = a.width.unwrap_or(desc.sensor.film.width);
+    let height = a.height.unwrap_or(desc.sensor.film.height);
+    if width == 0 || height == 0 || u64::from(width) * u64::from(height) > 1 << 30 {
+        return Err(bad_input(format!("render: image size {width}x{height}")));
+    }
+    let range = a.samples.unwrap_or((0, spp));
+    if range.1 > spp {
+        return Err(bad_input(format!(
+            "render: --samples {}..{} is beyond the {spp} samples per pixel",
+            range.0, range.1
+        )));
+    }
+    let world = World::build(&desc, width, height).map_err(|e| bad_input(e.to_string()))?;
+
+    let mut specs = Vec::new();
+    for (k, r) in a.reference_lpe.iter().enumerate() {
+        let (name, text) = named_expression(r, k + 1)?;
+        if specs.iter().any(|s: &LpeSpec| s.name == name) {
+            return Err(bad_input(format!(
+                "render: two reference layers are called `{name}`"
+            )));
+        }
+        let parsed = lpe::parse::parse(&text, Dialect::VRay)
+            .map_err(|e| bad_input(format!("--reference-lpe {name}: {e}")))?;
+        print_warnings(&parsed.warnings, &text);
+        specs.push(LpeSpec {
+            name,
+            expr: parsed.expr,
+            lights: None,
+        });
+    }
+    let set = compile_reference(&world, &specs)
+        .map_err(|e| bad_input(format!("--reference-lpe: {e}")))?;
+
+    let writer_options = WriterOptions {
+        mode: match a.log_mode {
+            LogModeArg::Aggregated => LogMode::Aggregated,
+            LogModeArg::Samples => LogMode::Samples,
+        },
+        colour: match a.codec {
+            ColourArg::F32 => ColourCodec::F32,
+            ColourArg::F16 => ColourCodec::F16,
+        },
+        codec: match a.zstd {
+            Some(l) => BlockCodec::Zstd(l),
+            None => BlockCodec::Raw,
+        },
+        policy: if a.drop_invalid {
+            ValuePolicy::DropAndCount
+        } else {
+            ValuePolicy::Keep
+        },
+    };
+    let mut extra = std::collections::BTreeMap::new();
+    extra.insert("rr_depth".into(), desc.integrator.rr_depth.to_string());
+    extra.insert(
+        "hide_emitters".into(),
+        desc.integrator.hide_emitters.to_string(),
+    );
+    for (n, v) in &a.define {
+        extra.insert(format!("define.{n}"), v.clone());
+    }
+    let info = RenderInfo {
+        width,
+        height,
+        spp,
+        sample_range: range,
+        scene_path: a.scene.display().to_string(),
+        scene_hash: scene_hash(&a.scene),
+        max_depth: desc.integrator.max_depth,
+        seed: a.seed,
+        filter: "box".into(),
+        crop: None,
+        extra,
+        software: format!("pathlog {}", env!("CARGO_PKG_VERSION")),
+    };
+    let options = RenderOptions {
+        spp,
+        sample_range: range,
+        seed: a.seed,
+        threads: a.threads,
+        log: a.out.clone().map(|p| (p, writer_options)),
+        info,
+    };
+    install_ctrlc();
+    let total = u64::from(width) * u64::from(height) * u64::from(range.1 - range.0);
+    let bar = progress_bar(total, a.json);
+    let out = render(
+        &world,
+        &options,
+        set.as_ref(),
+        &|n| bar.set_position(n),
+        &INTERRUPTED,
+    );
+    bar.finish_and_clear();
+    let out = match out {
+        Ok(o) => o,
+        Err(RenderError::Cancelled) => {
+            return Err(Failure {
+                message: "interrupted: nothing was written".into(),
+                bad_input: false,
+            });
+        }
+        Err(e) => {
+            return Err(Failure {
+                message: format!("error: render {}: {e}", a.scene.display()),
+                bad_input: false,
+            });
+        }
+    };
+    if let Some(path) = &a.beauty {
+        let mut layers = vec![Layer {
+            name: None,
+            pixels: &out.beauty,
+        }];
+        for (s, img) in specs.iter().zip(&out.reference) {
+            layers.push(Layer {
+                name: Some(s.name.as_str()),
+                pixels: img,
+            });
+        }
+        let mut attrs = vec![("pathlog/scene".to_string(), a.scene.display().to_string())];
+        for (s, r) in specs.iter().zip(&a.reference_lpe) {
+            attrs.push((format!("pathlog/lpe/{}", s.name), r.clone()));
+        }
+        write_exr(
+            path,
+            width,
+            height,
+            &layers,
+            &attrs,
+            &ExrOptions {
+                half: false,
+                compression: Compression::Piz,
+            },
+        )
+        .map_err(|e| Failure {
+            message: format!("error: {e}"),
+            bad_input: false,
+        })?;
+    }
+    Ok(Rendered {
+        out,
+        reference_names: specs.into_iter().map(|s| s.name).collect(),
+    })
+}
+
+pub fn run_render(a: RenderArgs) -> Result<(), Failure> {
+    let r = render_scene(&a)?;
+    let o = &r.out;
+    let m = mean(&o.beauty);
+    let sps = o.samples as f64 / o.seconds.max(1e-9);
+    if a.json {
+        let j = RenderJson {
+            scene: a.scene.clone(),
+            width: o.width,
+            height: o.height,
+            spp: a
+                .spp
+                .unwrap_or(0)
+                .max(o.samples.div_ceil(u64::from(o.width * o.height)) as u32),
+            sample_range: a
+                .samples
+                .unwrap_or((0, (o.samples / u64::from(o.width * o.height)) as u32)),
+            max_depth: a.max_depth.unwrap_or(0),
+            seed: a.seed,
+            threads: if a.threads == 0 {
+                rayon::current_num_threads()
+            } else {
+                a.threads
+            },
+            samples: o.samples,
+            render_seconds: o.seconds,
+            samples_per_second: sps,
+            rays: o.stats.rays,
+            shadow_rays: o.stats.shadow_rays,
+            contributions: o.stats.contributions,
+            mean: m,
+            log: o.log.as_ref().map(|l| LogJson {
+                path: l.path.clone(),
+                bytes: l.file_len,
+                entries: l.header.counts.entries,
+                contributions: l.header.counts.contributions,
+                distinct_paths: l.header.counts.distinct_paths,
+                trie_nodes: l.header.counts.trie_nodes,
+                bytes_per_entry: l.file_len as f64 / l.header.counts.entries.max(1) as f64,
+            }),
+            beauty: a.beauty.clone(),
+            reference_layers: r.reference_names.clone(),
+        };
+        println!("{}", serde_json::to_string(&j).unwrap_or_default());
+        return Ok(());
+    }
+    println!(
+        "rendered {}x{} at {} samples/pixel in {:.2} s: {:.0} samples/s, {} contributions",
+        o.width,
+        o.height,
+        o.samples / u64::from(o.width * o.height),
+        o.seconds,
+        sps,
+        o.stats.contributions
+    );
+    println!("mean colour: {:.6} {:.6} {:.6}", m[0], m[1], m[2]);
+    if let Some(l) = &o.log {
+        println!(
+            "log: {} ({} bytes, {} entries, {} distinct paths, {:.2} bytes/entry)",
+            l.path.display(),
+            l.file_len,
+            l.header.counts.entries,
+            l.header.counts.distinct_paths,
+            l.file_len as f64 / l.header.counts.entries.max(1) as f64
+        );
+    }
+    if let Some(b) = &a.beauty {
+        let layers = if r.reference_names.is_empty() {
+            String::new()
+        } else {
+            format!(" with layers {}", r.reference_names.join(", "))
+        };
+        println!("beauty: {}{layers}", b.display());
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+#[command(
+    long_about = "The newcomer's first command: renders the bundled Cornell box (Mitsuba 3's \
+own `cornell_box()`, written out as fixtures/cbox.xml), writes its path log and beauty image, \
+evaluates every preset from the log into one multi-layer EXR, and prints what it wrote, how \
+long each step took, and what to try next.",
+    after_help = "Example:\n  cargo run --release -- demo\n  pathlog demo --out-dir /tmp/demo --spp 64"
+)]
+pub struct DemoArgs {
+    /// Where to write the scene, log and images.
+    #[arg(long, default_value = "pathlog-demo")]
+    pub out_dir: PathBuf,
+    /// Samples per pixel.
+    #[arg(long, default_value_t = 32)]
+    pub spp: u32,
+    /// Image width and height.
+    #[arg(long, default_value_t = 256)]
+    pub size: u32,
+    /// Worker threads (default: all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+}
+
+/// The bundled scene (fixtures/cbox.xml), so the demo runs from any directory.
+const CBOX_XML: &str = include_str!("../../fixtures/cbox.xml");
+
+/// The arguments of the parameterised presets in the demo: labels of the Cornell box.
+fn demo_preset_spec(p: &presets::Preset) -> String {
+    let objects = ["small-box", "large-box"];
+    let materials = ["red", "green"];
+    if p.params.is_empty() {
+        return p.name.to_string();
+    }
+    let args: Vec<&str> = (0..p.params.len())
+        .map(|i| {
+            if p.template.contains("'m{") {
+                materials[i % 2]
+            } else {
+                objects[i % 2]
+            }
+        })
+        .collect();
+    format!("{}:{}", p.name, args.join(","))
+}
+
+pub fn run_demo(a: DemoArgs) -> Result<(), Failure> {
+    let fail = |m: String| Failure {
+        message: format!("error: demo: {m}"),
+        bad_input: false,
+    };
+    std::fs::create_dir_all(&a.out_dir)
+        .map_err(|e| fail(format!("cannot create {}: {e}", a.out_dir.display())))?;
+    let scene = a.out_dir.join("cbox.xml");
+    std::fs::write(&scene, CBOX_XML)
+        .map_err(|e| fail(format!("cannot write {}: {e}", scene.display())))?;
+    let log = a.out_dir.join("cbox.plog");
+    let beauty = a.out_dir.join("cbox.exr");
+    let layers_path = a.out_dir.join("presets.exr");
+
+    println!(
+        "1/2  rendering {} at {}x{}, {} samples/pixel ...",
+        scene.display(),
+        a.size,
+        a.size,
+        a.spp
+    );
+    let args = RenderArgs {
+        scene: scene.clone(),
+        out: Some(log.clone()),
+        beauty: Some(beauty.clone()),
+        spp: Some(a.spp),
+        samples: None,
+        max_depth: None,
+        seed: 0,
+        threads: a.threads,
+        log_mode: LogModeArg::Aggregated,
+        codec: ColourArg::F32,
+        zstd: None,
+        drop_invalid: false,
+        no_log: false,
+        reference_lpe: Vec::new(),
+        width: Some(a.size),
+        height: Some(a.size),
+        define: Vec::new(),
+        json: false,
+    };
+    let r = render_scene(&args)?;
+    let o = &r.out;
+    let (log_bytes, entries, paths) = o.log.as_ref().map_or((0, 0, 0), |l| {
+        (
+            l.file_len,
+            l.header.counts.entries,
+            l.header.counts.distinct_paths,
+        )
+    });
+    println!(
+        "     {:.2} s ({:.0} samples/s): {} ({:.1} MB, {} entries, {} distinct paths), {}",
+        o.seconds,
+        o.samples as f64 / o.seconds.max(1e-9),
+        log.display(),
+        log_bytes as f64 / 1e6,
+        entries,
+        paths,
+        beauty.display()
+    );
+
+    let t = Instant::now();
+    let mut specs = Vec::new();
+    let mut texts = Vec::new();
+    for p in presets::all() {
+        let spec = demo_preset_spec(p);
+        let resolved = presets::resolve(&spec).map_err(|e| fail(e.to_string()))?;
+        let expr = lpe::parse::parse(&resolved.expr, Dialect::VRay)
+            .map_err(|e| fail(format!("preset {spec}: {e}")))?
+            .expr;
+        specs.push(LpeSpec {
+            name: pathlog::eval::spec::preset_layer_name(&resolved.name),
+            expr,
+            lights: None,
+        });
+        texts.push((spec, resolved.expr));
+    }
+    println!(
+        "2/2  evaluating all {} presets from the log ...",
+        specs.len()
+    );
+    let reader = pathlog::log::LogReader::open(&log).map_err(|e| fail(e.to_string()))?;
+    let prepared =
+        pathlog::eval::compile_for(&specs, reader.alphabet(), &log.display().to_string())
+            .map_err(|e| fail(e.to_string()))?;
+    let ev = pathlog::eval::evaluate(
+        &reader,
+        &prepared.set,
+        &pathlog::eval::EvalOptions::default(),
+    )
+    .map_err(|e| fail(e.to_string()))?;
+    let eval_seconds = t.elapsed().as_secs_f64();
+    let mut layers = Vec::new();
+    let mut attrs = vec![("pathlog/source_log".to_string(), log.display().to_string())];
+    for (l, (spec, expr)) in ev.layers.iter().zip(&texts) {
+        layers.push(Layer {
+            name: Some(l.name.as_str()),
+            pixels: &l.pixels,
+        });
+        attrs.push((
+            format!("pathlog/lpe/{}", l.name),
+            format!("{spec} = {expr}"),
+        ));
+    }
+    write_exr(
+        &layers_path,
+        ev.width,
+        ev.height,
+        &layers,
+        &attrs,
+        &ExrOptions {
+            half: false,
+            compression: Compression::Piz,
+        },
+    )
+    .map_err(|e| fail(e.to_string()))?;
+    println!(
+        "     {:.3} s to evaluate ({:.0}x faster than rendering): {} with {} layers",
+        eval_seconds,
+        o.seconds / eval_seconds.max(1e-9),
+        layers_path.display(),
+        layers.len()
+    );
+    let mut shares: Vec<(&str, f64)> = ev
+        .layers
+        .iter()
+        .map(|l| (l.name.as_str(), l.stats.energy_share))
+        .collect();
+    shares.sort_by(|x, y| y.1.total_cmp(&x.1));
+    println!("     largest layers by share of the beauty's energy:");
+    for (n, s) in shares.iter().take(5) {
+        println!("       {:>6.2}%  {n}", s * 100.0);
+    }
+    let (cx, cy) = (a.size / 2, a.size * 3 / 4);
+    println!("\nnext, try:");
+    println!(
+        "  pathlog explain {} --lpe 'C<RD>L' --pixel {cx},{cy}",
+        log.display()
+    );
+    println!(
+        "  pathlog eval {} --lpe \"C<RD'floor'>.*L=floor_bounce\" --out floor.exr",
+        log.display()
+    );
+    println!("  pathlog strings {} --top 10", log.display());
+    Ok(())
 }

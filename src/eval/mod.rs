@@ -1,3 +1,817 @@
-//! Re-binning a log into LPE images, explain, batch evaluation.
+//! Re-binning a log into LPE images, explain, strings, batch evaluation.
 //!
-//! Not yet implemented (issue 5). Uses [`crate::lpe`] and [`crate::log`], never the tracer.
+//! An LPE image is linear in the contributions: `image_E[p] = Σ over paths π matched by E
+//! of contrib[p][π]`. The evaluator therefore
+//!
+//! 1. matches every **distinct** path of the log once: [`NodeMatches::build`] walks the
+//!    trie parent-before-child (ids are preorder), stepping each event once for all the
+//!    strings sharing its prefix, and records per trie node a bitset of the expressions that
+//!    accept it (light select included);
+//! 2. makes one parallel pass over the blocks ([`evaluate`]): each entry's colour is added,
+//!    in f64 per pixel, to every expression whose bit is set for its node, and to the beauty
+//!    image (every entry). Images are f32, one `width × height × 3` buffer per expression.
+//!
+//! Pixel values are the **mean per sample**: the sum of a pixel's matching entries divided
+//! by its sample count (as a renderer's frame buffer holds them), unless
+//! [`EvalOptions::normalise`] asks for raw sums.
+//!
+//! Non-finite entries (a NaN or infinite channel) never reach an image: they are skipped and
+//! counted, per expression and in total. The check costs nothing on clean pixels: a pixel
+//! whose f64 beauty sum is finite held only finite entries (f32 values cannot overflow an
+//! f64 sum), so only pixels with a non-finite sum are re-added entry by entry.
+//!
+//! Other layers: [`spec`] turns user input (expression text, presets, LPE files) into
+//! [`LpeSpec`]s with layer-safe names; [`explain`] breaks a pixel or region down into its
+//! event strings and says why an expression did or did not take each; [`strings`] lists a
+//! log's distinct strings with their energy.
+
+pub mod explain;
+pub mod spec;
+pub mod strings;
+
+use rayon::prelude::*;
+
+use crate::diag::Warning;
+use crate::event::Alphabet;
+use crate::log::{LogError, LogReader, NodeId, PathTrie};
+use crate::lpe::{CompileError, CompileOptions, LpeSet, LpeSpec};
+
+pub use explain::{AreaExplanation, ExplainedString, PixelRect, explain_area};
+pub use spec::{
+    ExprList, ExprSource, LpeFile, LpeFileEntry, NamedExpr, SpecError, validate_layer_name,
+};
+pub use strings::{NodeTotals, StringRow, StringSort, StringsReport, node_totals, strings};
+
+/// Rec. 709 luminance weights, used for every energy figure.
+pub const LUMINANCE: [f64; 3] = [0.2126, 0.7152, 0.0722];
+
+/// The luminance of an RGB value.
+pub fn luminance(rgb: [f64; 3]) -> f64 {
+    LUMINANCE[0] * rgb[0] + LUMINANCE[1] * rgb[1] + LUMINANCE[2] * rgb[2]
+}
+
+/// Why an evaluation failed. Every variant names the log (and the expression, block or
+/// pixel where it applies).
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum EvalError {
+    /// Reading the log failed (the error names the file, block and offset).
+    #[error("{0}")]
+    Log(#[from] LogError),
+    /// The expressions could not be compiled against this log's labels.
+    #[error("{log}: {source}")]
+    Compile {
+        log: String,
+        #[source]
+        source: CompileError,
+    },
+    /// The reader came from salvage and [`EvalOptions::allow_salvaged`] is off.
+    #[error(
+        "{log}: the log was salvaged (damaged or unfinished); evaluating only its intact \
+         blocks needs an explicit opt-in (`--salvage`)"
+    )]
+    Salvaged { log: String },
+    /// The log's blocks contradict each other (overlapping or out-of-image pixel ranges).
+    #[error("{log}: block {block}: {detail}")]
+    Inconsistent {
+        log: String,
+        block: usize,
+        detail: String,
+    },
+    /// A request that does not fit the log (a pixel outside the image, an expression index
+    /// out of range).
+    #[error("{log}: {detail}")]
+    Usage { log: String, detail: String },
+}
+
+/// How pixel values are formed from a pixel's entries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub enum Normalise {
+    /// Sum of the entries divided by the pixel's sample count (default): the mean per
+    /// sample, as a renderer's frame buffer holds it. A pixel with entries but no samples
+    /// is divided by 1 and counted in [`Evaluation::pixels_without_samples`].
+    #[default]
+    MeanPerSample,
+    /// The plain sum of the entries.
+    Sum,
+}
+
+/// Settings of [`evaluate`].
+#[derive(Debug, Clone, Copy)]
+pub struct EvalOptions {
+    /// Accept a reader made by [`LogReader::open_salvage`]: its intact blocks are
+    /// evaluated and [`Evaluation::missing`] says which pixels were lost. Default: false.
+    pub allow_salvaged: bool,
+    /// Default: [`Normalise::MeanPerSample`].
+    pub normalise: Normalise,
+    /// Keep the beauty image (every entry). Without it [`Evaluation::beauty`] has its
+    /// figures but no pixels, saving one image of memory and writes. Default: true.
+    pub beauty_image: bool,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        EvalOptions {
+            allow_salvaged: false,
+            normalise: Normalise::MeanPerSample,
+            beauty_image: true,
+        }
+    }
+}
+
+/// Most distinct match sets ("classes") for the class-sum inner loop of [`evaluate`];
+/// beyond it the loop steps each entry's bits.
+pub const MAX_CLASSES: usize = 4096;
+/// Interleaved partial sums per class: independent add chains for consecutive entries.
+const BANKS: usize = 4;
+
+/// Per trie node, the set of expressions that accept its event string (with light select),
+/// as `words` u64 words per node; and the nodes grouped into classes of equal sets.
+///
+/// Classes make the per-entry work of [`evaluate`] independent of the number of
+/// expressions and free of data-dependent branches: an entry is added to its class's sum
+/// (one 4-wide add: RGB and a count, into one of 4 interleaved partial sums so consecutive
+/// entries do not wait for each other), and a pixel's class sums are spread to the
+/// expressions once per pixel.
+#[derive(Debug, Clone)]
+pub struct NodeMatches {
+    exprs: usize,
+    words: usize,
+    bits: Vec<u64>,
+    /// Class of each node; class 0 is the empty set.
+    class: Vec<u16>,
+    /// `words` words per class.
+    class_bits: Vec<u64>,
+    /// Whether the classes fit [`MAX_CLASSES`].
+    use_classes: bool,
+}
+
+impl NodeMatches {
+    /// Matches every node of `trie` against `set`, parent before child: one DFA step per
+    /// node, one acceptance test per node. Memory beyond the result is O(trie depth).
+    pub fn build(set: &LpeSet, trie: &PathTrie) -> NodeMatches {
+        let exprs = set.len();
+        let words = exprs.div_ceil(64).max(1);
+        let n = trie.len();
+        let mut bits = vec![0u64; n * words];
+        let parents = trie.parents();
+        let events = trie.events();
+        // (node, cursor after its string): the path from the root to the current node.
+        let mut stack: Vec<(u32, crate::lpe::Cursor)> = vec![(0, set.start())];
+        let mut accepted = Vec::with_capacity(exprs);
+        for i in 1..n {
+            let p = parents[i];
+            while stack.len() > 1 && stack.last().is_some_and(|(id, _)| *id != p) {
+                stack.pop();
+            }
+            // Preorder guarantees the parent is on the stack; a trie that broke this would
+            // have failed validation when the log was opened.
+            let mut c = match stack.last() {
+                Some((id, c)) if *id == p => c.clone(),
+                _ => continue,
+            };
+            let e = &events[i];
+            set.step(&mut c, e);
+            set.accepted_into(&c, Some(e), &mut accepted);
+            let row = &mut bits[i * words..(i + 1) * words];
+            for (k, &a) in accepted.iter().enumerate() {
+                if a {
+                    row[k / 64] |= 1 << (k % 64);
+                }
+            }
+            stack.push((i as u32, c));
+        }
+        let (class, class_bits, use_classes) = classes(&bits, words, n);
+        NodeMatches {
+            exprs,
+            words,
+            bits,
+            class,
+            class_bits,
+            use_classes,
+        }
+    }
+
+    /// The same table without classes: [`evaluate_with`] then steps each entry's bits (the
+    /// path taken past [`MAX_CLASSES`]). For tests and benchmarks; results are identical.
+    pub fn without_classes(mut self) -> NodeMatches {
+        self.class = vec![0; self.nodes()];
+        self.class_bits = vec![0; self.words];
+        self.use_classes = false;
+        self
+    }
+
+    /// Whether [`evaluate_with`] uses the class sums (at most [`MAX_CLASSES`] classes).
+    pub fn uses_classes(&self) -> bool {
+        self.use_classes
+    }
+
+    /// Number of distinct match sets among the nodes (the empty set included).
+    pub fn class_count(&self) -> usize {
+        self.class_bits.len() / self.words
+    }
+
+    /// Number of expressions.
+    pub fn exprs(&self) -> usize {
+        self.exprs
+    }
+
+    /// Number of nodes.
+    pub fn nodes(&self) -> usize {
+        self.bits.len() / self.words
+    }
+
+    /// Whether expression `k` accepts node `n`'s event string (false when out of range).
+    pub fn matches(&self, n: NodeId, k: usize) -> bool {
+        k < self.exprs
+            && self
+                .bits
+                .get(n.index() * self.words + k / 64)
+                .is_some_and(|w| w >> (k % 64) & 1 == 1)
+    }
+
+    /// The bit words of node `n` (empty when out of range).
+    fn row(&self, n: usize) -> &[u64] {
+        self.bits
+            .get(n * self.words..(n + 1) * self.words)
+            .unwrap_or(&[])
+    }
+
+    /// Per expression, how many nodes that end a complete path (L, O, B) it accepts.
+    pub fn paths_matched(&self, trie: &PathTrie) -> Vec<u64> {
+        let mut out = vec![0u64; self.exprs];
+        for n in 1..self.nodes() {
+            if !trie.is_terminal(NodeId(n as u32)) {
+                continue;
+            }
+            for (w, &word) in self.row(n).iter().enumerate() {
+                let mut m = word;
+                while m != 0 {
+                    let k = w * 64 + m.trailing_zeros() as usize;
+                    m &= m - 1;
+                    if let Some(o) = out.get_mut(k) {
+                        *o += 1;
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
+/// Groups nodes by equal bit rows; class 0 is the empty set. Gives up (all nodes in class
+/// 0, `false`) past [`MAX_CLASSES`].
+fn classes(bits: &[u64], words: usize, n: usize) -> (Vec<u16>, Vec<u64>, bool) {
+    let mut index: std::collections::HashMap<&[u64], u16> = std::collections::HashMap::new();
+    let empty = vec![0u64; words];
+    let mut class_bits = empty.clone();
+    let mut class = vec![0u16; n];
+    for (i, c) in class.iter_mut().enumerate() {
+        let row = &bits[i * words..(i + 1) * words];
+        if row == &empty[..] {
+            continue;
+        }
+        let next = index.len() + 1;
+        if next >= MAX_CLASSES && !index.contains_key(row) {
+            return (vec![0; n], empty, false);
+        }
+        *c = *index.entry(row).or_insert_with(|| {
+            class_bits.extend_from_slice(row);
+            next as u16
+        });
+    }
+    (class, class_bits, true)
+}
+
+/// Figures of one layer.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct LayerStats {
+    /// Σ over pixels of the luminance of the pixel value.
+    pub energy: f64,
+    /// `energy` / the beauty's energy (0 when the beauty has none).
+    pub energy_share: f64,
+    /// Distinct complete paths of the log's trie that the expression accepts.
+    pub paths_matched: u64,
+    /// Entries added to the layer.
+    pub entries: u64,
+    /// Non-finite entries the expression matched that were skipped.
+    pub nonfinite_skipped: u64,
+}
+
+/// One evaluated image.
+#[derive(Debug, Clone)]
+pub struct LayerImage {
+    /// The layer name (the expression's name, or `beauty`).
+    pub name: String,
+    /// `width × height` pixels, row-major, top row first.
+    pub pixels: Vec<[f32; 3]>,
+    pub stats: LayerStats,
+}
+
+/// Pixels of the image that no (intact) block holds.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct MissingPixels {
+    /// Pixels inside the rendered window (the crop, or the whole image) that no block holds.
+    pub count: u64,
+    /// The same pixels as inclusive ranges of pixel ids (`y · width + x`), in order. For a
+    /// crop window a range may span rows and include pixels outside the window.
+    pub ranges: Vec<(u32, u32)>,
+    /// Pixels the log's header counts that no intact block holds (0 unless salvaged).
+    pub lost_from_header: u64,
+}
+
+/// The result of [`evaluate`].
+#[derive(Debug, Clone)]
+pub struct Evaluation {
+    pub width: u32,
+    pub height: u32,
+    /// One image per expression, in the set's order.
+    pub layers: Vec<LayerImage>,
+    /// Every entry (all paths), named `beauty`.
+    pub beauty: LayerImage,
+    /// Entries read.
+    pub entries: u64,
+    /// Non-finite entries skipped (none of them reaches any image).
+    pub nonfinite_skipped: u64,
+    /// Pixels with entries but a sample count of 0 (divided by 1 in
+    /// [`Normalise::MeanPerSample`]).
+    pub pixels_without_samples: u64,
+    /// Pixels no block holds.
+    pub missing: MissingPixels,
+    /// Whether the reader came from salvage.
+    pub salvaged: bool,
+}
+
+/// A compiled set plus its warnings, for one log.
+#[derive(Debug)]
+pub struct Prepared {
+    pub set: LpeSet,
+    pub warnings: Vec<Warning>,
+}
+
+/// Compiles `specs` against the log's alphabet, naming the log in errors.
+pub fn compile_for(
+    specs: &[LpeSpec],
+    alphabet: &Alphabet,
+    log: &str,
+) -> Result<Prepared, EvalError> {
+    let c = LpeSet::compile(specs, alphabet, &CompileOptions::default()).map_err(|source| {
+        EvalError::Compile {
+            log: log.to_string(),
+            source,
+        }
+    })?;
+    Ok(Prepared {
+        set: c.set,
+        warnings: c.warnings,
+    })
+}
+
+/// Per-block sums, combined in block order (so every figure is deterministic).
+#[derive(Debug, Clone, Default)]
+struct BlockStats {
+    energy: Vec<f64>,
+    entries: Vec<u64>,
+    nonfinite: Vec<u64>,
+    beauty_energy: f64,
+    all_entries: u64,
+    all_nonfinite: u64,
+    no_samples: u64,
+}
+
+impl BlockStats {
+    fn new(k: usize) -> BlockStats {
+        BlockStats {
+            energy: vec![0.0; k],
+            entries: vec![0; k],
+            nonfinite: vec![0; k],
+            ..BlockStats::default()
+        }
+    }
+
+    fn add(&mut self, o: &BlockStats) {
+        for (a, b) in self.energy.iter_mut().zip(&o.energy) {
+            *a += b;
+        }
+        for (a, b) in self.entries.iter_mut().zip(&o.entries) {
+            *a += b;
+        }
+        for (a, b) in self.nonfinite.iter_mut().zip(&o.nonfinite) {
+            *a += b;
+        }
+        self.beauty_energy += o.beauty_energy;
+        self.all_entries += o.all_entries;
+        self.all_nonfinite += o.all_nonfinite;
+        self.no_samples += o.no_samples;
+    }
+}
+
+fn log_name(reader: &LogReader) -> String {
+    reader.path().display().to_string()
+}
+
+/// Evaluates every expression of `set` (compiled against `reader.alphabet()`) over the log.
+///
+/// One pass over the blocks in parallel (rayon's current pool), each block decoded once
+/// (zero-copy for raw blocks). Memory: the images (`(len + 1) × width × height × 12` bytes)
+/// plus one decoded block per thread.
+///
+/// # Errors
+/// [`EvalError::Salvaged`] for a salvaged reader without [`EvalOptions::allow_salvaged`];
+/// [`EvalError::Log`] if a block fails to decode (naming block and offset);
+/// [`EvalError::Inconsistent`] if block pixel ranges overlap or leave the image.
+pub fn evaluate(
+    reader: &LogReader,
+    set: &LpeSet,
+    opts: &EvalOptions,
+) -> Result<Evaluation, EvalError> {
+    let matches = NodeMatches::build(set, reader.trie());
+    evaluate_with(reader, set, &matches, opts)
+}
+
+/// [`evaluate`] with a prebuilt node table (for benchmarks and repeated evaluation).
+pub fn evaluate_with(
+    reader: &LogReader,
+    set: &LpeSet,
+    matches: &NodeMatches,
+    opts: &EvalOptions,
+) -> Result<Evaluation, EvalError> {
+    let log = log_name(reader);
+    if reader.is_salvaged() && !opts.allow_salvaged {
+        return Err(EvalError::Salvaged { log });
+    }
+    if matches.nodes() != reader.trie().len() || matches.exprs() != set.len() {
+        return Err(EvalError::Usage {
+            log,
+            detail: "the node match table was built for another trie or set".into(),
+        });
+    }
+    let info = &reader.header().info;
+    let (width, height) = (info.width, info.height);
+    let npix = reader.image_pixels() as usize;
+    let k = set.len();
+    // The last image is the beauty's (empty when not kept: its slices are then empty too).
+    let mut images: Vec<Vec<[f32; 3]>> = (0..=k)
+        .map(|i| {
+            if i < k || opts.beauty_image {
+                vec![[0.0f32; 3]; npix]
+            } else {
+                Vec::new()
+            }
+        })
+        .collect();
+
+    // Cut every image into one disjoint slice per block (blocks are in pixel order).
+    let blocks = reader.blocks();
+    let mut work: Vec<(usize, Vec<&mut [[f32; 3]]>)> = Vec::with_capacity(blocks.len());
+    {
+        let mut rests: Vec<&mut [[f32; 3]]> = images.iter_mut().map(|v| &mut v[..]).collect();
+        let mut cursor = 0usize;
+        for (b, e) in blocks.iter().enumerate() {
+            let (first, last) = (e.first_pixel as usize, e.last_pixel as usize);
+            if first < cursor || last < first || last >= npix {
+                return Err(EvalError::Inconsistent {
+                    log,
+                    block: b,
+                    detail: format!(
+                        "pixel range {first}..={last} overlaps the previous block or leaves \
+                         the {npix}-pixel image"
+                    ),
+                });
+            }
+            let mut slices = Vec::with_capacity(k + 1);
+            for r in rests.iter_mut() {
+                let rest = std::mem::take(r);
+                if rest.is_empty() {
+                    slices.push(rest);
+                    continue;
+                }
+                let (_, tail) = rest.split_at_mut(first - cursor);
+                let (mine, tail) = tail.split_at_mut(last - first + 1);
+                slices.push(mine);
+                *r = tail;
+            }
+            cursor = last + 1;
+            work.push((b, slices));
+        }
+    }
+
+    let results: Vec<Result<BlockStats, LogError>> = work
+        .into_par_iter()
+        .map(|(b, mut slices)| {
+            let view = reader.block(b)?;
+            let first = blocks[b].first_pixel;
+            Ok(eval_block(
+                &view,
+                matches,
+                first,
+                &mut slices,
+                opts.normalise,
+            ))
+        })
+        .collect();
+    let mut total = BlockStats::new(k);
+    for r in results {
+        total.add(&r?);
+    }
+
+    let paths = matches.paths_matched(reader.trie());
+    let share = |e: f64| {
+        if total.beauty_energy != 0.0 {
+            e / total.beauty_energy
+        } else {
+            0.0
+        }
+    };
+    let beauty_pixels = images.pop().unwrap_or_default();
+    let layers = images
+        .into_iter()
+        .enumerate()
+        .map(|(i, pixels)| LayerImage {
+            name: set.name(i).to_string(),
+            pixels,
+            stats: LayerStats {
+                energy: total.energy[i],
+                energy_share: share(total.energy[i]),
+                paths_matched: paths[i],
+                entries: total.entries[i],
+                nonfinite_skipped: total.nonfinite[i],
+            },
+        })
+        .collect();
+    let beauty = LayerImage {
+        name: "beauty".into(),
+        pixels: beauty_pixels,
+        stats: LayerStats {
+            energy: total.beauty_energy,
+            energy_share: if total.beauty_energy != 0.0 { 1.0 } else { 0.0 },
+            paths_matched: reader.trie().terminal_count() as u64,
+            entries: total.all_entries - total.all_nonfinite,
+            nonfinite_skipped: total.all_nonfinite,
+        },
+    };
+    Ok(Evaluation {
+        width,
+        height,
+        layers,
+        beauty,
+        entries: total.all_entries,
+        nonfinite_skipped: total.all_nonfinite,
+        pixels_without_samples: total.no_samples,
+        missing: missing_pixels(reader),
+        salvaged: reader.is_salvaged(),
+    })
+}
+
+/// The pixels of the rendered window (crop or whole image) that no block's pixel range
+/// covers.
+pub fn missing_pixels(reader: &LogReader) -> MissingPixels {
+    let info = &reader.header().info;
+    let w = info.width;
+    let (x0, y0, x1, y1) = info.crop.unwrap_or((0, 0, info.width, info.height));
+    let inside = |lo: u32, hi: u32| -> u64 {
+        // Pixels with ids in lo..=hi inside the window.
+        let mut n = 0u64;
+        if w == 0 {
+            return 0;
+        }
+        let (ya, yb) = (lo / w, hi / w);
+        for y in ya.max(y0)..=yb.min(y1.saturating_sub(1)) {
+            if y < y0 || y >= y1 {
+                continue;
+            }
+            let row_lo = if y == ya { lo % w } else { 0 };
+            let row_hi = if y == yb { hi % w } else { w - 1 };
+            let a = row_lo.max(x0);
+            let b = row_hi.min(x1.saturating_sub(1));
+            if a <= b && x0 < x1 {
+                n += u64::from(b - a + 1);
+            }
+        }
+        n
+    };
+    let total = reader.image_pixels();
+    let mut out = MissingPixels::default();
+    let mut cursor = 0u32;
+    let gap = |lo: u32, hi: u32, out: &mut MissingPixels| {
+        let n = inside(lo, hi);
+        if n > 0 {
+            out.count += n;
+            out.ranges.push((lo, hi));
+        }
+    };
+    for b in reader.blocks() {
+        if b.first_pixel > cursor {
+            gap(cursor, b.first_pixel - 1, &mut out);
+        }
+        cursor = cursor.max(b.last_pixel.saturating_add(1));
+    }
+    if cursor < total {
+        gap(cursor, total - 1, &mut out);
+    }
+    // Pixels the header counted that the intact blocks do not hold.
+    let held: u64 = reader.blocks().iter().map(|b| u64::from(b.n_pixels)).sum();
+    out.lost_from_header = reader.header().counts.pixels.saturating_sub(held);
+    out
+}
+
+/// Adds one block's entries into its slices (`slices[k]` for expression k, the last one
+/// for the beauty, empty when not kept), each slice starting at pixel `first`.
+fn eval_block(
+    view: &crate::log::block::BlockView<'_>,
+    matches: &NodeMatches,
+    first: u32,
+    slices: &mut [&mut [[f32; 3]]],
+    normalise: Normalise,
+) -> BlockStats {
+    use crate::log::block::NodeColumn;
+    let colours = view.colours_f32();
+    match &view.nodes {
+        NodeColumn::U16(n) => run_block(&n[..], &colours, view, matches, first, slices, normalise),
+        NodeColumn::U32(n) => run_block(&n[..], &colours, view, matches, first, slices, normalise),
+    }
+}
+
+/// Adds RGB and a count of 1.
+#[inline(always)]
+fn add4(a: &mut [f64; 4], c: &[f32; 3]) {
+    a[0] += f64::from(c[0]);
+    a[1] += f64::from(c[1]);
+    a[2] += f64::from(c[2]);
+    a[3] += 1.0;
+}
+
+#[inline(always)]
+fn add_sum(a: &mut [f64; 4], s: &[f64; 4]) {
+    a[0] += s[0];
+    a[1] += s[1];
+    a[2] += s[2];
+    a[3] += s[3];
+}
+
+/// Calls `f` with every set bit of `words`, as an index.
+#[inline(always)]
+fn for_bits(words: &[u64], mut f: impl FnMut(usize)) {
+    for (w, &word) in words.iter().enumerate() {
+        let mut m = word;
+        while m != 0 {
+            f(w * 64 + m.trailing_zeros() as usize);
+            m &= m - 1;
+        }
+    }
+}
+
+/// Per-thread scratch of [`run_block`].
+struct Scratch {
+    /// Per expression: RGB sum and entry count of the current pixel.
+    acc: Vec<[f64; 4]>,
+    /// Expressions touched in the current pixel.
+    emask: Vec<u64>,
+    /// Per class and bank: RGB sum and count of the current pixel.
+    sums: Vec<[f64; 4]>,
+}
+
+#[inline(never)]
+fn run_block<N: Copy + Into<u32>>(
+    nodes: &[N],
+    colours: &[[f32; 3]],
+    view: &crate::log::block::BlockView<'_>,
+    m: &NodeMatches,
+    first: u32,
+    slices: &mut [&mut [[f32; 3]]],
+    normalise: Normalise,
+) -> BlockStats {
+    let k = m.exprs;
+    let words = m.words;
+    let mut st = BlockStats::new(k);
+    let Some((beauty_slice, layer_slices)) = slices.split_last_mut() else {
+        return st;
+    };
+    // Pixels in the block's range (every non-empty slice has this length).
+    let span_len = view
+        .header
+        .last_pixel
+        .saturating_sub(view.header.first_pixel) as usize
+        + 1;
+    let mut sc = Scratch {
+        acc: vec![[0.0; 4]; k],
+        emask: vec![0; words],
+        sums: vec![[0.0; 4]; m.class_count() * BANKS],
+    };
+    for span in &view.pixels {
+        let start = span.start as usize;
+        let end = start + span.len as usize;
+        let (Some(ns), Some(cs)) = (nodes.get(start..end), colours.get(start..end)) else {
+            continue;
+        };
+        let Some(local) = (span.pixel.0).checked_sub(first).map(|p| p as usize) else {
+            continue;
+        };
+        if local >= span_len {
+            continue;
+        }
+        st.all_entries += ns.len() as u64;
+        let mut beauty = [0.0f64; 4];
+        if m.use_classes {
+            // Branch-free per entry: one 4-wide add into the entry's class (bank i % 4).
+            for (i, (n, c)) in ns.iter().zip(cs).enumerate() {
+                let cl = m.class.get((*n).into() as usize).copied().unwrap_or(0) as usize;
+                if let Some(s) = sc.sums.get_mut(cl * BANKS + i % BANKS) {
+                    add4(s, c);
+                }
+            }
+            // Spread each class's sum over its expressions, once per class: a second pass
+            // over the (cached) entries finds the classes present.
+            for n in ns {
+                let cl = m.class.get((*n).into() as usize).copied().unwrap_or(0) as usize;
+                let Some(banks) = sc.sums.get_mut(cl * BANKS..(cl + 1) * BANKS) else {
+                    continue;
+                };
+                if banks.iter().all(|b| b[3] == 0.0) {
+                    continue; // spread already
+                }
+                let mut s = [0.0f64; 4];
+                for b in banks.iter_mut() {
+                    add_sum(&mut s, b);
+                    *b = [0.0; 4];
+                }
+                add_sum(&mut beauty, &s);
+                let Some(row) = m.class_bits.get(cl * words..(cl + 1) * words) else {
+                    continue;
+                };
+                for (e, r) in sc.emask.iter_mut().zip(row) {
+                    *e |= r;
+                }
+                for_bits(row, |e| add_sum(&mut sc.acc[e], &s));
+            }
+        } else {
+            for (n, c) in ns.iter().zip(cs) {
+                add4(&mut beauty, c);
+                let row = m.row((*n).into() as usize);
+                for (e, r) in sc.emask.iter_mut().zip(row) {
+                    *e |= r;
+                }
+                for_bits(row, |e| add4(&mut sc.acc[e], c));
+            }
+        }
+        if !beauty[..3].iter().all(|v| v.is_finite()) {
+            // Some entry is NaN or infinite: redo the pixel entry by entry, skipping them.
+            for_bits(&sc.emask, |e| sc.acc[e] = [0.0; 4]);
+            beauty = [0.0; 4];
+            for (n, c) in ns.iter().zip(cs) {
+                let finite = c.iter().all(|v| v.is_finite());
+                if finite {
+                    add4(&mut beauty, c);
+                } else {
+                    st.all_nonfinite += 1;
+                }
+                let row = m.row((*n).into() as usize);
+                for_bits(row, |e| {
+                    if finite {
+                        add4(&mut sc.acc[e], c);
+                    } else {
+                        st.nonfinite[e] += 1;
+                    }
+                });
+            }
+        }
+        let scale = match normalise {
+            Normalise::Sum => 1.0,
+            Normalise::MeanPerSample if span.samples > 0 => 1.0 / f64::from(span.samples),
+            Normalise::MeanPerSample => {
+                if !ns.is_empty() {
+                    st.no_samples += 1;
+                }
+                1.0
+            }
+        };
+        let put = |a: &[f64; 4]| -> ([f32; 3], f64) {
+            let v = [a[0] * scale, a[1] * scale, a[2] * scale];
+            ([v[0] as f32, v[1] as f32, v[2] as f32], luminance(v))
+        };
+        if beauty[3] > 0.0 {
+            let (v, l) = put(&beauty);
+            if let Some(px) = beauty_slice.get_mut(local) {
+                *px = v;
+            }
+            st.beauty_energy += l;
+        }
+        // Only touched expressions are written (the images start at zero).
+        for w in 0..words {
+            let mut t = std::mem::take(&mut sc.emask[w]);
+            while t != 0 {
+                let e = w * 64 + t.trailing_zeros() as usize;
+                t &= t - 1;
+                let a = std::mem::take(&mut sc.acc[e]);
+                if a[3] > 0.0 {
+                    let (v, l) = put(&a);
+                    if let Some(px) = layer_slices.get_mut(e).and_then(|s| s.get_mut(local)) {
+                        *px = v;
+                    }
+                    st.energy[e] += l;
+                    st.entries[e] += a[3] as u64;
+                }
+            }
+        }
+    }
+    st
+}

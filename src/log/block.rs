@@ -18,7 +18,6 @@
 //! bytes, …), which lets zstd see the slowly varying exponent bytes together.
 
 use std::borrow::Cow;
-use std::collections::BTreeMap;
 
 use half::f16;
 
@@ -115,7 +114,11 @@ struct PixelAcc {
 pub struct BlockBuilder {
     mode: LogMode,
     policy: ValuePolicy,
-    pixels: BTreeMap<u32, PixelAcc>,
+    /// The pixels in the order they were first seen, found through `index`; `last` is the
+    /// most recent one (renderers add a pixel's contributions together).
+    pixels: Vec<(u32, PixelAcc)>,
+    index: rustc_hash::FxHashMap<u32, usize>,
+    last: usize,
     counts: ValueCounts,
 }
 
@@ -124,7 +127,9 @@ impl BlockBuilder {
         BlockBuilder {
             mode,
             policy,
-            pixels: BTreeMap::new(),
+            pixels: Vec::new(),
+            index: Default::default(),
+            last: usize::MAX,
             counts: ValueCounts::default(),
         }
     }
@@ -147,8 +152,9 @@ impl BlockBuilder {
                 return;
             }
         }
-        let acc = self.pixels.entry(pixel.0).or_default();
-        match self.mode {
+        let mode = self.mode;
+        let acc = self.acc(pixel.0);
+        match mode {
             LogMode::Aggregated => {
                 let s = acc.sums.entry(node.0).or_insert([0.0; 3]);
                 for c in 0..3 {
@@ -166,7 +172,17 @@ impl BlockBuilder {
     /// Adds `n` to the pixel's sample count (call once per sample, or once per pixel with
     /// the total; a pixel with samples but no contribution is stored too).
     pub fn add_samples(&mut self, pixel: PixelId, n: u32) {
-        self.pixels.entry(pixel.0).or_default().samples += n;
+        self.acc(pixel.0).samples += n;
+    }
+
+    fn acc(&mut self, pixel: u32) -> &mut PixelAcc {
+        if self.pixels.get(self.last).is_none_or(|p| p.0 != pixel) {
+            self.last = *self.index.entry(pixel).or_insert_with(|| {
+                self.pixels.push((pixel, PixelAcc::default()));
+                self.pixels.len() - 1
+            });
+        }
+        &mut self.pixels[self.last].1
     }
 
     pub fn is_empty(&self) -> bool {
@@ -182,7 +198,8 @@ impl BlockBuilder {
     }
 
     /// The pixels in id order, entries sorted by (node, sample), sums rounded to f32.
-    pub fn into_pixels(self) -> (Vec<PixelData>, ValueCounts) {
+    pub fn into_pixels(mut self) -> (Vec<PixelData>, ValueCounts) {
+        self.pixels.sort_unstable_by_key(|p| p.0);
         let mut out = Vec::with_capacity(self.pixels.len());
         for (pixel, acc) in self.pixels {
             let mut entries: Vec<Entry> = match self.mode {

@@ -6,4 +6,10 @@
 //!   [`scene::SceneDesc`] (see `docs/scene-reference.md`).
 
 pub mod bsdf;
+pub mod geometry;
+pub mod integrator;
+pub mod mesh;
+pub mod render;
+pub mod sampler;
 pub mod scene;
+pub mod world;

@@ -1,0 +1,439 @@
+//! `pathlog eval`, `explain` and `strings` run as a user would, on hand-made logs.
+
+mod eval_support;
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use eval_support::{TempDir, TestLog, random_log};
+use pathlog::image::read_exr;
+
+fn pathlog(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_pathlog"))
+        .args(args)
+        .output()
+        .expect("the pathlog binary runs")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 temp path")
+}
+
+/// 2 × 1 pixels, one sample each; labels floor, wall, lights key, fill.
+fn tiny_log(path: &Path) {
+    let mut t = TestLog::new(2, 1, 1);
+    t.add(0, 0, "C<RD'floor'><L'key'>", [1.0, 2.0, 3.0])
+        .add(0, 0, "C<RG'wall'><L'fill'>", [4.0, 0.0, 0.0])
+        .add(1, 0, "C<RD'wall'>B", [0.5, 0.5, 0.5])
+        .add(1, 0, "C<RD'floor'><L'fill'>", [0.25, 0.25, 0.25]);
+    t.write(path);
+}
+
+#[test]
+fn eval_writes_layers_attributes_and_values() {
+    let dir = TempDir::new("cli-eval");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    let out = dir.path("tiny.exr");
+    let o = pathlog(&[
+        "eval",
+        s(&log),
+        "--lpe",
+        "C<RD>L=direct",
+        "--lpe",
+        "C.*B",
+        "--preset",
+        "gi",
+        "--lpe",
+        "C.*L=key",
+        "--lights",
+        "key",
+        "--beauty",
+        "--compression",
+        "zip",
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let text = stdout(&o);
+    assert!(
+        text.contains("wrote") && text.contains("tiny.exr"),
+        "{text}"
+    );
+    for name in ["direct", "lpe1", "gi", "key"] {
+        assert!(text.contains(name), "{text}");
+    }
+    let img = read_exr(&out).unwrap();
+    assert_eq!((img.width, img.height), (2, 1));
+    let names: Vec<&str> = img.channels.keys().map(|s| s.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "beauty.B", "beauty.G", "beauty.R", "direct.B", "direct.G", "direct.R", "gi.B", "gi.G",
+            "gi.R", "key.B", "key.G", "key.R", "lpe1.B", "lpe1.G", "lpe1.R"
+        ]
+    );
+    // --lights key applies to every expression: the fill path of pixel 1 is left out,
+    // its B path is never filtered.
+    assert_eq!(img.channels["direct.R"], [1.0, 0.0]);
+    assert_eq!(img.channels["direct.B"], [3.0, 0.0]);
+    assert_eq!(img.channels["lpe1.G"], [0.0, 0.5]);
+    assert_eq!(img.channels["key.R"], [1.0, 0.0]);
+    assert_eq!(img.channels["beauty.R"], [5.0, 0.75]);
+    assert_eq!(img.channels["gi.R"], [0.0, 0.5]);
+    let a = &img.attributes;
+    assert_eq!(a["pathlog.layer.direct.expr"], "C<RD>L");
+    assert_eq!(a["pathlog.layer.key.lights"], "key");
+    assert_eq!(a["pathlog.layer.gi.lights"], "key");
+    assert_eq!(a["pathlog.layer.gi.source"], "preset gi");
+    assert_eq!(a["pathlog.layer.gi.expr"], "C<RD>(.+L|.*[OB])");
+    assert_eq!(a["pathlog.layers"], "direct,lpe1,key,gi,beauty");
+    assert_eq!(a["pathlog.log"], s(&log));
+}
+
+#[test]
+fn eval_json_reports_every_expression() {
+    let dir = TempDir::new("cli-json");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    let out = dir.path("t.exr");
+    let o = pathlog(&[
+        "eval",
+        "--json",
+        s(&log),
+        "--lpe",
+        "C<RD>L=direct",
+        "--lpe",
+        "C.*'flor'.*L=typo",
+        "--half",
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    assert_eq!(v["ok"], 1);
+    assert_eq!(v["failed"], 0);
+    let l = &v["logs"][0];
+    assert_eq!(l["ok"], true);
+    assert_eq!(l["width"], 2);
+    assert_eq!(l["entries"], 4);
+    let d = &l["layers"][0];
+    assert_eq!(d["name"], "direct");
+    assert_eq!(d["expression"], "C<RD>L");
+    assert_eq!(d["paths_matched"], 2);
+    assert_eq!(d["entries"], 2);
+    assert_eq!(d["nonfinite_skipped"], 0);
+    let share = d["energy_share"].as_f64().unwrap();
+    assert!(share > 0.0 && share < 1.0);
+    assert_eq!(l["layers"][1]["entries"], 0);
+    let warnings = l["warnings"].as_array().unwrap();
+    assert!(
+        warnings
+            .iter()
+            .any(|w| w.as_str().unwrap().contains("flor")),
+        "{warnings:?}"
+    );
+    assert!(read_exr(&out).unwrap().half);
+}
+
+#[test]
+fn bad_input_exits_2() {
+    let dir = TempDir::new("cli-bad");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    let out = dir.path("x.exr");
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["--lpe", "C<RD"], "column"),
+        (vec!["--lpe", "C<RD>L=bad.name"], "bad.name"),
+        (vec!["--lpe", "C<RD>L=beauty"], "reserved"),
+        (vec!["--preset", "gl"], "`gi`"),
+        (vec!["--lpe", "CL=a", "--lpe", "CB=a"], "twice"),
+        (vec![], "no expressions"),
+    ];
+    for (args, want) in cases {
+        let mut all = vec!["eval", s(&log), "--out", s(&out)];
+        all.extend(args.iter());
+        let o = pathlog(&all);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(want), "{args:?}: {}", stderr(&o));
+    }
+    // --out with two logs, and neither --out nor --out-dir.
+    let o = pathlog(&["eval", s(&log), s(&log), "--preset", "gi", "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--out-dir"), "{}", stderr(&o));
+    let o = pathlog(&["eval", s(&log), "--preset", "gi"]);
+    assert_eq!(o.status.code(), Some(2));
+    // A malformed LPE file names itself.
+    let f = dir.path("bad.toml");
+    std::fs::write(&f, "[[lpe]]\nname = \"x\"\n").unwrap();
+    let o = pathlog(&["eval", s(&log), "--lpe-file", s(&f), "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("bad.toml"), "{}", stderr(&o));
+    assert!(!out.exists());
+    // explain: malformed pixel, pixel outside the image.
+    let o = pathlog(&["explain", s(&log), "--lpe", "CL", "--pixel", "1,x"]);
+    assert_eq!(o.status.code(), Some(2));
+    let o = pathlog(&["explain", s(&log), "--lpe", "CL", "--pixel", "5,0"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("tiny.plog"), "{}", stderr(&o));
+}
+
+#[test]
+fn batch_with_a_broken_log_writes_the_others_and_exits_1() {
+    let dir = TempDir::new("cli-batch");
+    let a = dir.path("a.plog");
+    let b = dir.path("b.plog");
+    let broken = dir.path("broken.plog");
+    tiny_log(&a);
+    random_log(4, 3, 5, 1).write(&b);
+    std::fs::write(&broken, b"not a log at all").unwrap();
+    let lpes = dir.path("aovs.toml");
+    std::fs::write(
+        &lpes,
+        "[[lpe]]\npreset = \"gi\"\n[[lpe]]\nname = \"direct\"\nexpr = \"C<RD>L\"\n",
+    )
+    .unwrap();
+    let outdir = dir.path("exr");
+    let o = pathlog(&[
+        "eval",
+        s(&a),
+        s(&broken),
+        s(&b),
+        "--lpe-file",
+        s(&lpes),
+        "--out-dir",
+        s(&outdir),
+        "--jobs",
+        "2",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("broken.plog"), "{err}");
+    assert!(err.contains("1 of 3 logs failed"), "{err}");
+    for name in ["a.exr", "b.exr"] {
+        let img = read_exr(&outdir.join(name)).unwrap();
+        assert!(img.channels.contains_key("gi.R") && img.channels.contains_key("direct.R"));
+    }
+    assert!(!outdir.join("broken.exr").exists());
+    // The same batch as JSON: one entry per log, the broken one with its error.
+    let o = pathlog(&[
+        "eval",
+        "--json",
+        s(&a),
+        s(&broken),
+        "--preset",
+        "gi",
+        "--out-dir",
+        s(&outdir),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    assert_eq!(v["failed"], 1);
+    assert_eq!(v["logs"][1]["ok"], false);
+    assert!(
+        v["logs"][1]["error"]
+            .as_str()
+            .unwrap()
+            .contains("broken.plog")
+    );
+}
+
+#[test]
+fn salvage_needs_the_flag_and_reports_missing_pixels() {
+    let dir = TempDir::new("cli-salvage");
+    let full = dir.path("full.plog");
+    random_log(6, 4, 3, 2).write(&full);
+    let bytes = std::fs::read(&full).unwrap();
+    let r = pathlog::log::LogReader::open(&full).unwrap();
+    let last = r.blocks().last().unwrap().clone();
+    let cut = dir.path("cut.plog");
+    std::fs::write(&cut, &bytes[..(last.offset + 70) as usize]).unwrap();
+    let out = dir.path("cut.exr");
+    let o = pathlog(&["eval", s(&cut), "--preset", "gi", "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("--salvage"), "{}", stderr(&o));
+    let o = pathlog(&[
+        "eval",
+        "--json",
+        s(&cut),
+        "--preset",
+        "gi",
+        "--salvage",
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    let l = &v["logs"][0];
+    assert_eq!(l["salvaged"], true);
+    assert_eq!(l["missing_pixels"]["count"], 6);
+    assert_eq!(
+        l["missing_pixels"]["ranges"][0],
+        serde_json::json!([18, 23])
+    );
+    let img = read_exr(&out).unwrap();
+    assert!(img.attributes["pathlog.missing_pixels"].starts_with("6 18-23"));
+}
+
+#[test]
+fn explain_json_and_text_name_the_failing_event() {
+    let dir = TempDir::new("cli-explain");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    let o = pathlog(&[
+        "explain",
+        s(&log),
+        "--lpe",
+        "C<RD>L",
+        "--pixel",
+        "0,0",
+        "--json",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    assert_eq!(v["strings"], 2);
+    assert_eq!(v["strings_matched"], 1);
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows[0]["path"], "C<RD'floor'><L'key'>");
+    assert_eq!(rows[0]["matched"], true);
+    assert_eq!(rows[1]["path"], "C<RG'wall'><L'fill'>");
+    assert_eq!(rows[1]["failed_at"], 1);
+    assert_eq!(rows[1]["failed_event"], "<RG'wall'>");
+    assert_eq!(rows[1]["could_accept"], serde_json::json!(["<RD>"]));
+    let o = pathlog(&["explain", s(&log), "--lpe", "C<RD>L", "--region", "0,0,2,1"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let t = stdout(&o);
+    assert!(t.contains("fails at event 2 `<RG'wall'>`"), "{t}");
+    assert!(t.contains("2 of 4 strings matched"), "{t}");
+    // Whole image, with light select.
+    let o = pathlog(&[
+        "explain",
+        s(&log),
+        "--lpe",
+        "C<RD>L",
+        "--lights",
+        "key",
+        "--top",
+        "1",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let t = stdout(&o);
+    assert!(
+        t.contains("1 of 4 strings matched") && t.contains("3 more strings"),
+        "{t}"
+    );
+}
+
+#[test]
+fn strings_lists_sorts_and_filters() {
+    let dir = TempDir::new("cli-strings");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    let o = pathlog(&["strings", s(&log), "--json", "--sort", "energy"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    assert_eq!(v["strings"], 4);
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 4);
+    assert_eq!(rows[0]["path"], "C<RD'floor'><L'key'>");
+    assert_eq!(rows[0]["entries"], 1);
+    let o = pathlog(&[
+        "strings",
+        s(&log),
+        "--lpe",
+        "C.*L",
+        "--lights",
+        "fill",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    assert_eq!(v["matched_strings"], 2);
+    let o = pathlog(&["strings", s(&log), "--top", "1", "--sort", "length"]);
+    let t = stdout(&o);
+    assert!(t.contains("C<RD'wall'>B") || t.contains("<L'"), "{t}");
+    assert!(t.contains("4 distinct strings"), "{t}");
+}
+
+/// Runs `tools/check_exr.py` (pip `OpenEXR`, and `OpenImageIO` when installed) on an EXR
+/// the CLI wrote. Skips when python3 lacks OpenEXR, except under `CI`, where it fails.
+#[test]
+fn independent_readers_see_the_layers() {
+    let ci = std::env::var_os("CI").is_some();
+    let has = |module: &str| {
+        Command::new("python3")
+            .args(["-c", &format!("import {module}")])
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if !has("OpenEXR") {
+        assert!(
+            !ci,
+            "CI is set but python3 cannot import OpenEXR (pip install OpenEXR)"
+        );
+        println!("note: skipped, python3 has no OpenEXR module (pip install OpenEXR)");
+        return;
+    }
+    let dir = TempDir::new("cli-pyexr");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    let out = dir.path("tiny.exr");
+    let o = pathlog(&[
+        "eval",
+        s(&log),
+        "--lpe",
+        "C<RD>L=direct",
+        "--preset",
+        "gi",
+        "--beauty",
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let img = read_exr(&out).unwrap();
+    let expected = serde_json::json!({
+        "width": 2,
+        "height": 1,
+        "tolerance": 0.0,
+        "channels": {
+            "direct.R": [1.0, 0.25], "direct.G": [2.0, 0.25], "direct.B": [3.0, 0.25],
+            "gi.R": [0.0, 0.5], "gi.G": [0.0, 0.5], "gi.B": [0.0, 0.5],
+            "beauty.R": [5.0, 0.75], "beauty.G": [2.0, 0.75], "beauty.B": [3.0, 0.75],
+        },
+        "attributes": {
+            "pathlog.layer.direct.expr": "C<RD>L",
+            "pathlog.layer.gi.expr": "C<RD>(.+L|.*[OB])",
+            "pathlog.log": s(&log),
+        },
+    });
+    assert_eq!(img.channels.len(), 9);
+    let json = dir.path("expected.json");
+    std::fs::write(&json, expected.to_string()).unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/check_exr.py");
+    let mut args = vec![
+        s(&script).to_string(),
+        s(&out).to_string(),
+        s(&json).to_string(),
+    ];
+    if ci {
+        args.push("--require-oiio".into());
+    }
+    let o = Command::new("python3").args(&args).output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}{}", stdout(&o), stderr(&o));
+    assert!(stdout(&o).contains("OpenEXR"), "{}", stdout(&o));
+    println!("{}", stdout(&o));
+    // The checker can fail: a wrong value is reported.
+    let mut wrong = expected.clone();
+    wrong["channels"]["direct.R"] = serde_json::json!([1.0, 0.5]);
+    std::fs::write(&json, wrong.to_string()).unwrap();
+    let o = Command::new("python3").args(&args).output().unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("direct.R"), "{}", stderr(&o));
+}

@@ -1,0 +1,184 @@
+//! Post-hoc == in-render: every preset and a set of label, boolean and light-select
+//! expressions, evaluated from the log by `eval`, equal the tracer's in-render reference
+//! accumulation of the same render within 1e-6 relative per pixel (f32 log).
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+use pathlog::eval::{EvalOptions, compile_for, evaluate};
+use pathlog::log::{LogReader, RenderInfo, WriterOptions};
+use pathlog::lpe::{Dialect, LpeSpec, presets};
+use pathlog::trace::render::{RenderOptions, compile_reference, render};
+use pathlog::trace::scene::load_scene;
+use pathlog::trace::world::World;
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures")
+        .join(name)
+}
+
+/// (name, expression, light select) of every preset (parameterised ones with labels of
+/// `objects`/`materials`) and of hand-written expressions.
+fn expressions(objects: &[&str], materials: &[&str], lights: &[&str]) -> Vec<LpeSpec> {
+    let mut out = Vec::new();
+    let mut add = |name: String, text: &str, lights: Option<Vec<String>>| {
+        let expr = pathlog::lpe::parse::parse(text, Dialect::VRay)
+            .unwrap_or_else(|e| panic!("{text}: {e}"))
+            .expr;
+        out.push(LpeSpec { name, expr, lights });
+    };
+    for p in presets::all() {
+        let args: Vec<String> = p
+            .params
+            .iter()
+            .enumerate()
+            .map(|(i, _)| {
+                if p.template.contains("'m{") {
+                    materials[i % materials.len()].to_string()
+                } else {
+                    objects[i % objects.len()].to_string()
+                }
+            })
+            .collect();
+        let spec = if args.is_empty() {
+            p.name.to_string()
+        } else {
+            format!("{}:{}", p.name, args.join(","))
+        };
+        let r = presets::resolve(&spec).unwrap();
+        add(format!("preset_{}", p.name), &r.expr, None);
+    }
+    let o = objects[0];
+    let m = materials[0];
+    for (i, text) in [
+        "C<RD>L".to_string(),
+        "C<R[GS]>.+L".to_string(),
+        format!("C<RD'{o}'>.*L"),
+        format!("C.*'m{m}'.*L"),
+        format!("C.[^'{o}'].*L"),
+        "C<RD>(.+L|.*[OB])-(C<RD>.*B)".to_string(),
+        "C<RD>.*L & C.*<RD><L>".to_string(),
+        "C.*L & ^(C<RD>.*L)".to_string(),
+        "C<RD>{2,4}L".to_string(),
+        "C(<RD>|<RG>)*<RS>*L".to_string(),
+    ]
+    .iter()
+    .enumerate()
+    {
+        add(format!("expr{i}"), text, None);
+    }
+    for (i, l) in lights.iter().enumerate() {
+        add(format!("light{i}"), "C.*L", Some(vec![l.to_string()]));
+        add(
+            format!("light_gi{i}"),
+            "C<RD>.+L",
+            Some(vec![l.to_string()]),
+        );
+    }
+    out
+}
+
+fn check_scene(
+    scene: &str,
+    objects: &[&str],
+    materials: &[&str],
+    lights: &[&str],
+    w: u32,
+    h: u32,
+    spp: u32,
+) {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("exactness");
+    std::fs::create_dir_all(&dir).unwrap();
+    let log = dir.join(format!("{scene}.plog"));
+    let desc = load_scene(&fixture(scene), &[]).unwrap();
+    let world = World::build(&desc, w, h).unwrap();
+    let specs = expressions(objects, materials, lights);
+    let set = compile_reference(&world, &specs).unwrap().unwrap();
+    let opts = RenderOptions {
+        spp,
+        sample_range: (0, spp),
+        seed: 3,
+        threads: 2,
+        log: Some((log.clone(), WriterOptions::default())),
+        info: RenderInfo {
+            width: 0,
+            height: 0,
+            spp: 0,
+            sample_range: (0, 0),
+            scene_path: scene.into(),
+            scene_hash: String::new(),
+            max_depth: desc.integrator.max_depth,
+            seed: 0,
+            filter: "box".into(),
+            crop: None,
+            extra: Default::default(),
+            software: "test".into(),
+        },
+    };
+    let out = render(&world, &opts, Some(&set), &|_| {}, &AtomicBool::new(false)).unwrap();
+
+    let reader = LogReader::open(&log).unwrap();
+    let prepared = compile_for(&specs, reader.alphabet(), "log").unwrap();
+    let ev = evaluate(&reader, &prepared.set, &EvalOptions::default()).unwrap();
+    assert_eq!(ev.layers.len(), specs.len());
+    let mut nonzero_layers = 0;
+    for (k, spec) in specs.iter().enumerate() {
+        let post = &ev.layers[k].pixels;
+        let inrender = &out.reference[k];
+        let mut any = false;
+        for (i, (a, b)) in post.iter().zip(inrender).enumerate() {
+            for c in 0..3 {
+                let (a, b) = (f64::from(a[c]), f64::from(b[c]));
+                let tol = 1e-6 * a.abs().max(b.abs()) + 1e-30;
+                assert!(
+                    (a - b).abs() <= tol,
+                    "{scene}, {} ({:?}): pixel {i} channel {c}: eval {a}, in-render {b}",
+                    spec.name,
+                    spec.lights
+                );
+                any |= b != 0.0;
+            }
+        }
+        nonzero_layers += usize::from(any);
+    }
+    // The comparison means something only if most layers caught light.
+    assert!(
+        nonzero_layers * 2 > specs.len(),
+        "{scene}: only {nonzero_layers} of {} layers are non-zero",
+        specs.len()
+    );
+    // And the beauty is the same image as the render's.
+    for (a, b) in ev.beauty.pixels.iter().zip(&out.beauty) {
+        for c in 0..3 {
+            let (a, b) = (f64::from(a[c]), f64::from(b[c]));
+            assert!((a - b).abs() <= 1e-6 * a.abs().max(b.abs()) + 1e-30);
+        }
+    }
+}
+
+#[test]
+fn post_hoc_equals_in_render_on_the_cornell_box() {
+    check_scene(
+        "cbox.xml",
+        &["floor", "small-box", "large-box", "red-wall"],
+        &["white", "red", "green"],
+        &["light"],
+        32,
+        32,
+        8,
+    );
+}
+
+#[test]
+fn post_hoc_equals_in_render_on_the_glossy_scene() {
+    check_scene(
+        "glossy.xml",
+        &["floor", "mirror-ball", "crystal", "plastic-box"],
+        &["white", "glass", "rough-gold", "blue-plastic"],
+        &["lamp-glow", "bulb"],
+        32,
+        32,
+        8,
+    );
+}

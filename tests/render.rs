@@ -1,0 +1,362 @@
+//! The tracer end to end: renders of the fixtures through the library API, checked against
+//! the log, analytic values and themselves (thread counts, sample slices).
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+use pathlog::event::{EventType, Scatter};
+use pathlog::log::block::PixelData;
+use pathlog::log::{LogReader, RenderInfo, WriterOptions};
+use pathlog::lpe::{Dialect, LpeSpec};
+use pathlog::trace::render::{RenderError, RenderOptions, RenderOutput, compile_reference, render};
+use pathlog::trace::scene::load_scene;
+use pathlog::trace::world::World;
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures")
+        .join(name)
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("render-tests");
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+struct Job<'a> {
+    scene: &'a str,
+    width: u32,
+    height: u32,
+    spp: u32,
+    range: Option<(u32, u32)>,
+    max_depth: Option<i32>,
+    threads: usize,
+    log: Option<PathBuf>,
+    reference: Vec<(&'a str, &'a str)>,
+    defines: Vec<(String, String)>,
+}
+
+impl<'a> Job<'a> {
+    fn new(scene: &'a str, width: u32, height: u32, spp: u32) -> Job<'a> {
+        Job {
+            scene,
+            width,
+            height,
+            spp,
+            range: None,
+            max_depth: None,
+            threads: 2,
+            log: None,
+            reference: Vec::new(),
+            defines: Vec::new(),
+        }
+    }
+
+    fn run(&self) -> Result<RenderOutput, RenderError> {
+        let mut desc = load_scene(&fixture(self.scene), &self.defines).unwrap();
+        if let Some(d) = self.max_depth {
+            desc.integrator.max_depth = d;
+        }
+        let world = World::build(&desc, self.width, self.height).unwrap();
+        let specs: Vec<LpeSpec> = self
+            .reference
+            .iter()
+            .map(|(name, e)| LpeSpec {
+                name: name.to_string(),
+                expr: pathlog::lpe::parse::parse(e, Dialect::VRay).unwrap().expr,
+                lights: None,
+            })
+            .collect();
+        let set = compile_reference(&world, &specs).unwrap();
+        let opts = RenderOptions {
+            spp: self.spp,
+            sample_range: self.range.unwrap_or((0, self.spp)),
+            seed: 7,
+            threads: self.threads,
+            log: self.log.clone().map(|p| (p, WriterOptions::default())),
+            info: RenderInfo {
+                width: 0,
+                height: 0,
+                spp: 0,
+                sample_range: (0, 0),
+                scene_path: self.scene.into(),
+                scene_hash: String::new(),
+                max_depth: desc.integrator.max_depth,
+                seed: 0,
+                filter: "box".into(),
+                crop: None,
+                extra: Default::default(),
+                software: "test".into(),
+            },
+        };
+        render(
+            &world,
+            &opts,
+            set.as_ref(),
+            &|_| {},
+            &AtomicBool::new(false),
+        )
+    }
+}
+
+fn all_pixels(r: &LogReader) -> Vec<PixelData> {
+    let mut v = Vec::new();
+    for i in 0..r.blocks().len() {
+        v.extend(r.block(i).unwrap().to_pixels());
+    }
+    v.sort_by_key(|p| p.pixel);
+    v
+}
+
+fn rel(a: f64, b: f64) -> f64 {
+    (a - b).abs() / a.abs().max(b.abs()).max(1e-12)
+}
+
+#[test]
+fn logged_contributions_sum_to_the_beauty_per_pixel() {
+    let path = tmp("sum.plog");
+    let mut job = Job::new("cbox.xml", 24, 24, 8);
+    job.log = Some(path.clone());
+    let out = job.run().unwrap();
+    let r = LogReader::open(&path).unwrap();
+    let pixels = all_pixels(&r);
+    assert_eq!(pixels.len(), 24 * 24);
+    let mut nonzero = 0;
+    for p in &pixels {
+        assert_eq!(p.samples, 8);
+        let mut sum = [0f64; 3];
+        for e in &p.entries {
+            for (s, v) in sum.iter_mut().zip(e.rgb) {
+                *s += f64::from(v);
+            }
+        }
+        let b = out.beauty[p.pixel as usize];
+        for c in 0..3 {
+            let mean = sum[c] / 8.0;
+            assert!(
+                rel(mean, f64::from(b[c])) < 1e-5,
+                "pixel {} channel {c}: log {mean} beauty {}",
+                p.pixel,
+                b[c]
+            );
+            if b[c] > 0.0 {
+                nonzero += 1;
+            }
+        }
+    }
+    assert!(nonzero > 24 * 24, "the image is mostly black");
+    assert_eq!(r.header().counts.samples, 24 * 24 * 8);
+}
+
+#[test]
+fn logs_and_images_are_identical_across_thread_counts() {
+    let mut bytes = Vec::new();
+    let mut images = Vec::new();
+    for threads in [1, 2, 3] {
+        let path = tmp(&format!("threads{threads}.plog"));
+        let mut job = Job::new("glossy.xml", 40, 24, 4);
+        job.threads = threads;
+        job.log = Some(path.clone());
+        let out = job.run().unwrap();
+        bytes.push(std::fs::read(&path).unwrap());
+        images.push(out.beauty);
+    }
+    assert!(
+        bytes[0] == bytes[1] && bytes[1] == bytes[2],
+        "log bytes differ"
+    );
+    assert!(
+        images[0] == images[1] && images[1] == images[2],
+        "images differ"
+    );
+}
+
+#[test]
+fn sample_slices_are_slices_of_the_full_render() {
+    let full = Job::new("cbox.xml", 16, 16, 8).run().unwrap();
+    let mut a = Job::new("cbox.xml", 16, 16, 8);
+    a.range = Some((0, 3));
+    let mut b = Job::new("cbox.xml", 16, 16, 8);
+    b.range = Some((3, 8));
+    let (a, b) = (a.run().unwrap(), b.run().unwrap());
+    assert_eq!(a.samples + b.samples, full.samples);
+    for i in 0..full.beauty.len() {
+        for c in 0..3 {
+            let merged = (f64::from(a.beauty[i][c]) * 3.0 + f64::from(b.beauty[i][c]) * 5.0) / 8.0;
+            let f = f64::from(full.beauty[i][c]);
+            assert!(
+                (merged - f).abs() <= 1e-5 * f.abs().max(1e-3),
+                "pixel {i} channel {c}: slices {merged}, full {f}"
+            );
+        }
+    }
+    // A different seed or sample range really changes the numbers.
+    assert_ne!(a.beauty, b.beauty);
+}
+
+/// The analytic furnace: the k-bounce term `C<RD>{k}L` is E·a^k in every pixel.
+#[test]
+fn furnace_bounce_terms_are_e_times_a_to_the_k() {
+    let mut job = Job::new("furnace.xml", 16, 16, 16);
+    job.defines = vec![
+        ("albedo".into(), "0.6".into()),
+        ("radiance".into(), "2".into()),
+    ];
+    job.reference = vec![
+        ("k0", "CL"),
+        ("k1", "C<RD>L"),
+        ("k2", "C<RD>{2}L"),
+        ("k3", "C<RD>{3}L"),
+        ("k4", "C<RD>{4}L"),
+        ("all", "C<RD>*L"),
+    ];
+    let out = job.run().unwrap();
+    let n = out.beauty.len() as f64;
+    let mean = |img: &[[f32; 3]]| img.iter().map(|p| f64::from(p[1])).sum::<f64>() / n;
+    for k in 0..5 {
+        let want = 2.0 * 0.6f64.powi(k);
+        let got = mean(&out.reference[k as usize]);
+        assert!(rel(got, want) < 0.01, "k = {k}: {got}, want {want}");
+    }
+    // The whole series, E / (1 - a), within the noise of Russian roulette.
+    let all = mean(&out.reference[5]);
+    assert!(rel(all, 5.0) < 0.02, "all bounces: {all}, want 5");
+    assert!(
+        rel(mean(&out.beauty), all) < 1e-6,
+        "beauty != sum of every path"
+    );
+}
+
+#[test]
+fn max_depth_has_mitsubas_meaning() {
+    for (depth, want) in [(1, 1.0), (2, 1.5), (3, 1.75)] {
+        let path = tmp(&format!("depth{depth}.plog"));
+        let mut job = Job::new("furnace.xml", 8, 8, 8);
+        job.max_depth = Some(depth);
+        job.log = Some(path.clone());
+        let out = job.run().unwrap();
+        let m = out.beauty.iter().map(|p| f64::from(p[0])).sum::<f64>() / 64.0;
+        assert!(
+            rel(m, want) < 0.01,
+            "max_depth {depth}: mean {m}, want {want}"
+        );
+        let r = LogReader::open(&path).unwrap();
+        let trie = r.trie();
+        let longest = (0..trie.len() as u32)
+            .map(|n| trie.event_string(pathlog::log::NodeId(n)).len())
+            .max()
+            .unwrap();
+        // C, then depth-1 scattering events, then the terminator.
+        assert_eq!(longest, depth as usize + 1, "max_depth {depth}");
+    }
+}
+
+#[test]
+fn glossy_scene_logs_every_event_kind_and_label() {
+    let path = tmp("glossy.plog");
+    let mut job = Job::new("glossy.xml", 48, 48, 8);
+    job.log = Some(path.clone());
+    job.run().unwrap();
+    let r = LogReader::open(&path).unwrap();
+    let a = r.alphabet();
+    let events = r.trie().events();
+    let has = |ty: EventType, sc: Scatter| events.iter().any(|e| e.ty == ty && e.scatter == sc);
+    assert!(has(EventType::Reflect, Scatter::Diffuse), "no RD");
+    assert!(has(EventType::Reflect, Scatter::Glossy), "no RG");
+    assert!(has(EventType::Reflect, Scatter::Singular), "no RS");
+    assert!(has(EventType::Transmit, Scatter::Singular), "no TS");
+    for obj in [
+        "floor",
+        "mirror-ball",
+        "gold-ball",
+        "crystal",
+        "plastic-box",
+        "plastic-ball",
+    ] {
+        let id = a
+            .objects
+            .get(obj)
+            .unwrap_or_else(|| panic!("no object {obj}"));
+        assert!(
+            events.iter().any(|e| e.object.map(|o| o.0) == Some(id)),
+            "no event on {obj}"
+        );
+    }
+    assert!(
+        a.objects.get("glass-ball").is_none(),
+        "lpe_label did not override the id"
+    );
+    for light in ["lamp-glow", "bulb"] {
+        let id = a
+            .lights
+            .get(light)
+            .unwrap_or_else(|| panic!("no light {light}"));
+        assert!(
+            events
+                .iter()
+                .any(|e| e.ty == EventType::Light && e.light.map(|l| l.0) == Some(id)),
+            "no contribution of {light}"
+        );
+    }
+    // The glass sphere's paths go in and out: TS TS.
+    let n = r.trie().len() as u32;
+    let double_ts = (0..n).any(|i| {
+        let s = r.trie().event_string(pathlog::log::NodeId(i));
+        s.events()
+            .windows(2)
+            .any(|w| w.iter().all(|e| e.ty == EventType::Transmit))
+    });
+    assert!(double_ts, "no path through the glass");
+}
+
+#[test]
+fn cancelled_render_leaves_no_file() {
+    let path = tmp("cancelled.plog");
+    let _ = std::fs::remove_file(&path);
+    let desc = load_scene(&fixture("cbox.xml"), &[]).unwrap();
+    let world = World::build(&desc, 32, 32).unwrap();
+    let opts = RenderOptions {
+        spp: 4,
+        sample_range: (0, 4),
+        seed: 0,
+        threads: 1,
+        log: Some((path.clone(), WriterOptions::default())),
+        info: RenderInfo {
+            width: 0,
+            height: 0,
+            spp: 0,
+            sample_range: (0, 0),
+            scene_path: String::new(),
+            scene_hash: String::new(),
+            max_depth: -1,
+            seed: 0,
+            filter: "box".into(),
+            crop: None,
+            extra: Default::default(),
+            software: "test".into(),
+        },
+    };
+    let cancel = AtomicBool::new(false);
+    // Cancel after the first tile.
+    let r = render(
+        &world,
+        &opts,
+        None,
+        &|_| cancel.store(true, std::sync::atomic::Ordering::SeqCst),
+        &cancel,
+    );
+    assert!(matches!(r, Err(RenderError::Cancelled)), "{r:?}");
+    assert!(!path.exists());
+    let dir = path.parent().unwrap();
+    let leftovers: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .starts_with("cancelled.plog")
+        })
+        .collect();
+    assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
+}
