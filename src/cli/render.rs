@@ -50,7 +50,7 @@ Ctrl-C stops the render; nothing is written (the partial log is removed).",
     after_help = "Examples:\n  pathlog render fixtures/cbox.xml --out cbox.plog --beauty cbox.exr --spp 64\n  \
 pathlog render fixtures/cbox.xml --no-log --beauty cbox.exr --max-depth 2\n  \
 pathlog render fixtures/cbox.xml --out cbox.plog --reference-lpe 'C<RD>L=direct' --reference-lpe gi\n\n\
-Exit status: 0 success, 1 render or write failure, 2 malformed input, 130 interrupted."
+Exit status: 0 success, 1 render or write failure or interrupted (Ctrl-C), 2 malformed input."
 )]
 pub struct RenderArgs {
     /// The scene file (Mitsuba 3 XML).
