@@ -114,9 +114,33 @@ Exit status: 0 intact, 1 damaged or unreadable, 2 malformed command line."
     Strings(cli::eval::StringsArgs),
     /// Render a Mitsuba 3 XML scene, logging every contribution with its event string.
     #[cfg(feature = "trace")]
+    #[command(
+        long_about = "Render a Mitsuba 3 XML scene (the subset in docs/scene-reference.md) with a \
+unidirectional path tracer (NEE + MIS, Russian roulette) and write every light contribution \
+with the event string of its path to a log, so any light path expression can be evaluated \
+later with `pathlog eval` without rendering again.\n\n\
+Command-line options override the scene file; -D sets a `<default>` parameter as \
+Mitsuba's -D does. The render is deterministic for a seed, whatever --threads is: \
+--samples A..B renders exactly that slice of the full render's samples.\n\n\
+--reference-lpe accumulates expressions during the render, as an in-render LPE \
+accumulator would (DFA stepped per vertex); they are written as extra layers `name.R/G/B` \
+of the beauty EXR and are the oracle that `pathlog eval` is checked against.\n\n\
+Ctrl-C stops the render; nothing is written (the partial log is removed).",
+        after_help = "Examples:\n  pathlog render fixtures/cbox.xml --out cbox.plog --beauty cbox.exr --spp 64\n  \
+pathlog render fixtures/cbox.xml --no-log --beauty cbox.exr --max-depth 2\n  \
+pathlog render fixtures/cbox.xml --out cbox.plog --reference-lpe 'C<RD>L=direct' --reference-lpe gi\n\n\
+Exit status: 0 success, 1 render or write failure or interrupted (Ctrl-C), 2 malformed input."
+    )]
     Render(cli::render::RenderArgs),
     /// Render the bundled Cornell box, evaluate every preset, and say what to try next.
     #[cfg(feature = "trace")]
+    #[command(
+        long_about = "The newcomer's first command: renders the bundled Cornell box (Mitsuba 3's \
+own `cornell_box()`, written out as fixtures/cbox.xml), writes its path log and beauty image, \
+evaluates every preset from the log into one multi-layer EXR, and prints what it wrote, how \
+long each step took, and what to try next.",
+        after_help = "Example:\n  cargo run --release -- demo\n  pathlog demo --out-dir /tmp/demo --spp 64"
+    )]
     Demo(cli::render::DemoArgs),
 }
 
