@@ -106,11 +106,15 @@ that are still intact are listed with their pixel ranges, and the number of pixe
 Exit status: 0 intact, 1 damaged or unreadable, 2 malformed command line."
     )]
     Verify(VerifyArgs),
-    /// Evaluate expressions from logs into multi-layer EXR images.
+    #[command(about = "Evaluate expressions from logs into multi-layer EXR images")]
     Eval(cli::eval::EvalArgs),
-    /// Show which event strings a pixel's (or region's) light came from, and why an expression took them or not.
+    #[command(
+        about = "Show which event strings a pixel's (or region's) light came from, and why an expression took them or not"
+    )]
     Explain(cli::eval::ExplainArgs),
-    /// List the distinct event strings of a log with their energy and entry counts.
+    #[command(
+        about = "List the distinct event strings of a log with their energy and entry counts"
+    )]
     Strings(cli::eval::StringsArgs),
     /// Render a Mitsuba 3 XML scene, logging every contribution with its event string.
     #[cfg(feature = "trace")]

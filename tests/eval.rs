@@ -1,13 +1,16 @@
 //! The evaluator library on hand-made logs: exact images, set algebra, partitions, light
 //! select, non-finite entries, salvage, explain, strings, node tables, EXR round trips.
 
+// Channel loops index several arrays in step.
+#![allow(clippy::needless_range_loop)]
+
 mod eval_support;
 
 use eval_support::{TempDir, TestLog, random_log};
 use pathlog::eval::spec::{ExprList, LpeFile, split_name};
 use pathlog::eval::{
-    self, EvalError, EvalOptions, Evaluation, NodeMatches, Normalise, PixelRect, StringSort,
-    luminance,
+    self, EvalError, EvalOptions, Evaluation, InnerLoop, NodeMatches, Normalise, PixelRect,
+    StringSort, luminance,
 };
 use pathlog::event::EventString;
 use pathlog::image::{self, Compression, ExrOptions, Layer};
@@ -144,7 +147,7 @@ fn eval_images_equal_hand_computed_sums() {
 }
 
 #[test]
-fn codecs_and_node_widths_give_identical_images() {
+fn codecs_and_colour_formats_give_identical_images() {
     let dir = TempDir::new("codecs");
     let specs = [
         spec("gi", "C<RD>(.+L|.*[OB])", None),
@@ -332,16 +335,22 @@ fn non_finite_entries_are_skipped_and_counted() {
     let ev = run(&r, &specs, Normalise::Sum);
     // The per-entry bit loop gives the same.
     let set = compile(&r, &specs);
-    let plain = NodeMatches::build(&set, r.trie()).without_classes();
     let opts = EvalOptions {
         normalise: Normalise::Sum,
         ..EvalOptions::default()
     };
-    let ev2 = eval::evaluate_with(&r, &set, &plain, &opts).unwrap();
-    for (a, b) in ev.layers.iter().zip(&ev2.layers) {
-        assert_eq!((&a.pixels, &a.stats), (&b.pixels, &b.stats));
+    let table = NodeMatches::build(&set, r.trie());
+    assert_eq!(table.inner_loop(), InnerLoop::Classes);
+    for kind in [InnerLoop::Direct, InnerLoop::Bits] {
+        let t = table.clone().with_loop(kind);
+        assert_eq!(t.inner_loop(), kind);
+        let ev2 = eval::evaluate_with(&r, &set, &t, &opts).unwrap();
+        for (a, b) in ev.layers.iter().zip(&ev2.layers) {
+            assert_eq!((&a.pixels, &a.stats), (&b.pixels, &b.stats), "{kind:?}");
+        }
+        assert_eq!(ev.nonfinite_skipped, ev2.nonfinite_skipped);
+        assert_eq!(ev.beauty.pixels, ev2.beauty.pixels);
     }
-    assert_eq!(ev.nonfinite_skipped, ev2.nonfinite_skipped);
     for l in ev.layers.iter().chain([&ev.beauty]) {
         assert!(
             l.pixels.iter().flatten().all(|v| v.is_finite()),
@@ -569,13 +578,14 @@ fn node_matches_agree_with_whole_string_matching_beyond_64_expressions() {
     // Evaluating all 70 at once equals evaluating each base alone, with and without the
     // class sums.
     let ev = run(&r, &specs, Normalise::Sum);
+    // More than 64 classes: the per-class flag path (smaller sets use a register mask).
     assert!(
-        m.uses_classes() && m.class_count() > 2,
+        m.inner_loop() == InnerLoop::Classes && m.class_count() > 64,
         "{}",
         m.class_count()
     );
-    let plain = m.clone().without_classes();
-    assert!(!plain.uses_classes());
+    let plain = m.clone().with_loop(InnerLoop::Bits);
+    assert_eq!(plain.inner_loop(), InnerLoop::Bits);
     let ev2 = eval::evaluate_with(&r, &set, &plain, &EvalOptions::default()).unwrap();
     let ev1 = eval::evaluate_with(&r, &set, &m, &EvalOptions::default()).unwrap();
     for (a, b) in ev1.layers.iter().zip(&ev2.layers) {
@@ -857,4 +867,160 @@ fn compile_warnings_name_missing_labels() {
         .collect();
     assert!(all.contains("flor") && all.contains("floor"), "{all}");
     assert!(all.contains("kye") && all.contains("key"), "{all}");
+}
+
+#[test]
+fn a_log_without_contributions_evaluates_to_black() {
+    let dir = TempDir::new("empty");
+    let p = dir.path("empty.plog");
+    let mut t = TestLog::new(3, 2, 0);
+    // Labels only: no contribution, no samples; every pixel is missing.
+    EventString::parse("C<RD'floor'><L'key'>", &mut t.alphabet).unwrap();
+    t.write(&p);
+    let r = LogReader::open(&p).unwrap();
+    let ev = run(&r, &[spec("d", "C<RD>L", None)], Normalise::MeanPerSample);
+    assert!(ev.layers[0].pixels.iter().all(|p| *p == [0.0; 3]));
+    assert_eq!(ev.layers[0].stats.energy_share, 0.0);
+    assert_eq!(ev.missing.count, 6);
+    let ex = eval::explain_area(
+        &r,
+        &compile(&r, &[spec("d", "C<RD>L", None)]),
+        0,
+        None,
+        None,
+        Normalise::Sum,
+    )
+    .unwrap();
+    assert_eq!((ex.strings, ex.total_energy), (0, 0.0));
+}
+
+/// An independent reference: every pixel read with `LogReader::pixel`, every entry's whole
+/// string matched with `LpeSet::matches`, summed in f64 in entry order.
+#[test]
+fn eval_equals_a_naive_per_entry_reference() {
+    let dir = TempDir::new("naive");
+    let p = dir.path("r.plog");
+    let mut t = random_log(9, 7, 14, 17);
+    t.spp = 3;
+    t.write(&p);
+    let r = LogReader::open(&p).unwrap();
+    let specs = [
+        spec("gi", "C<RD>(.+L|.*[OB])", None),
+        spec("glossy_key", "C<RG>.*L", Some(&["key"])),
+        spec("not_direct", "^(C<R.>L)", None),
+        spec(
+            "floor_or_bg",
+            "(C.*'floor'.*)|(C.*B)",
+            Some(&["rim", "fill"]),
+        ),
+        spec("volume", "C.*V.*", None),
+    ];
+    let set = compile(&r, &specs);
+    let ev = run(&r, &specs, Normalise::MeanPerSample);
+    let (w, h) = (9u32, 7u32);
+    for y in 0..h {
+        for x in 0..w {
+            let i = (y * w + x) as usize;
+            let px = r.pixel(x, y).unwrap().expect("every pixel is rendered");
+            let mut want = vec![[0.0f64; 3]; specs.len()];
+            let mut beauty = [0.0f64; 3];
+            for e in &px.entries {
+                let s = r.trie().event_string(NodeId(e.node));
+                let m = set.matches(s.events());
+                for c in 0..3 {
+                    beauty[c] += f64::from(e.rgb[c]);
+                }
+                for (k, hit) in m.iter().enumerate() {
+                    if *hit {
+                        for c in 0..3 {
+                            want[k][c] += f64::from(e.rgb[c]);
+                        }
+                    }
+                }
+            }
+            let n = f64::from(px.samples);
+            for (k, l) in ev.layers.iter().enumerate() {
+                for c in 0..3 {
+                    let v = (want[k][c] / n) as f32;
+                    let got = l.pixels[i][c];
+                    assert!(
+                        (got - v).abs() <= 1e-6 * v.abs(),
+                        "{} at ({x}, {y}) channel {c}: {got} vs {v}",
+                        l.name
+                    );
+                }
+            }
+            for c in 0..3 {
+                let v = (beauty[c] / n) as f32;
+                assert!((ev.beauty.pixels[i][c] - v).abs() <= 1e-6 * v.abs());
+            }
+        }
+    }
+}
+
+/// More than 65,536 trie nodes: 4-byte node ids in the blocks, multi-byte label ids in the
+/// DFA encoding.
+#[test]
+fn wide_node_ids_evaluate_like_narrow_ones() {
+    use pathlog::event::{Event, EventType, LightId, ObjectId, Scatter};
+    let dir = TempDir::new("wide");
+    let p = dir.path("wide.plog");
+    let mut t = TestLog::new(4, 2, 1);
+    let key = LightId(t.alphabet.lights.intern("key"));
+    let n_objects = 34_000u32;
+    for i in 0..n_objects {
+        t.alphabet.objects.intern(&format!("o{i}"));
+    }
+    for i in 0..n_objects {
+        let mut e = Event::new(
+            EventType::Reflect,
+            if i % 3 == 0 {
+                Scatter::Glossy
+            } else {
+                Scatter::Diffuse
+            },
+        );
+        e.object = Some(ObjectId(i));
+        let path = vec![Event::camera(), e, Event::light(Some(key))];
+        let v = ((i % 16) + 1) as f32 / 16.0;
+        t.contribs.push(eval_support::Contrib {
+            x: i % 4,
+            y: (i / 4) % 2,
+            path,
+            rgb: [v, v, v],
+        });
+    }
+    t.write(&p);
+    let r = LogReader::open(&p).unwrap();
+    assert!(r.trie().len() > 65_536, "{}", r.trie().len());
+    assert_eq!(r.block_headers()[0].node_width, 4);
+    let ev = run(
+        &r,
+        &[spec("d", "C<RD>L", None), spec("one", "C.'o777'L", None)],
+        Normalise::Sum,
+    );
+    let mut want = [[0.0f64; 3]; 8];
+    let mut one = [0.0f64; 3];
+    for c in &t.contribs {
+        let i = (c.y * 4 + c.x) as usize;
+        if c.path[1].scatter == Scatter::Diffuse {
+            for k in 0..3 {
+                want[i][k] += f64::from(c.rgb[k]);
+            }
+        }
+        if c.path[1].object == Some(ObjectId(777)) {
+            one = c.rgb.map(f64::from);
+        }
+    }
+    for i in 0..8 {
+        assert_eq!(
+            ev.layers[0].pixels[i],
+            want[i].map(|v| v as f32),
+            "pixel {i}"
+        );
+    }
+    let o = 777u32;
+    let at = (o % 4 + 4 * ((o / 4) % 2)) as usize;
+    assert_eq!(ev.layers[1].pixels[at], one.map(|v| v as f32));
+    assert_eq!(ev.layers[1].stats.paths_matched, 1);
 }

@@ -11,6 +11,17 @@
 //!    in f64 per pixel, to every expression whose bit is set for its node, and to the beauty
 //!    image (every entry). Images are f32, one `width × height × 3` buffer per expression.
 //!
+//! The hot loop does not depend on the number of expressions: nodes with the same set of
+//! matching expressions form a *class* (a few for one expression, tens to hundreds for 32);
+//! each entry is added to its class's per-pixel sum (RGB and a count, into one of four
+//! interleaved partial sums so consecutive entries do not wait on each other), and once per
+//! pixel each class present is spread to its expressions. Past [`MAX_CLASSES`] classes the
+//! loop steps each entry's expression bits instead. Both give the same sums up to f64
+//! rounding (the order of additions differs); results are deterministic either way.
+//!
+//! Blocks are read through [`LogReader::block`], which verifies each block's CRC on every
+//! read; with raw blocks that check costs about as much as a plain scan of the bytes.
+//!
 //! Pixel values are the **mean per sample**: the sum of a pixel's matching entries divided
 //! by its sample count (as a renderer's frame buffer holds them), unless
 //! [`EvalOptions::normalise`] asks for raw sums.
@@ -143,6 +154,21 @@ pub struct NodeMatches {
     class_bits: Vec<u64>,
     /// Whether the classes fit [`MAX_CLASSES`].
     use_classes: bool,
+    /// Whether up to [`DIRECT_MAX`] expressions may be accumulated in registers.
+    allow_direct: bool,
+}
+
+/// Which inner loop [`evaluate_with`] runs; all give the same sums up to f64 rounding.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InnerLoop {
+    /// At most 4 expressions: per-expression accumulators in registers, each entry masked
+    /// by its node's bits (no data-dependent branch). Opt-in: on the benchmark machine it
+    /// was slower than `Classes` (about 1.7× for one expression).
+    Direct,
+    /// Per-class sums spread to the expressions once per pixel (up to [`MAX_CLASSES`]).
+    Classes,
+    /// Each entry added to every expression whose bit is set.
+    Bits,
 }
 
 impl NodeMatches {
@@ -188,21 +214,34 @@ impl NodeMatches {
             class,
             class_bits,
             use_classes,
+            // Measured slower than the class sums (benches/eval.rs): opt-in only.
+            allow_direct: false,
         }
     }
 
-    /// The same table without classes: [`evaluate_with`] then steps each entry's bits (the
-    /// path taken past [`MAX_CLASSES`]). For tests and benchmarks; results are identical.
-    pub fn without_classes(mut self) -> NodeMatches {
-        self.class = vec![0; self.nodes()];
-        self.class_bits = vec![0; self.words];
-        self.use_classes = false;
+    /// Chooses the inner loop of [`evaluate_with`] where it applies (`Direct` needs at
+    /// most 4 expressions, `Classes` at most [`MAX_CLASSES`] classes; otherwise the next one
+    /// down is used). The default is `Classes` when it applies, else `Bits`. For tests and
+    /// benchmarks: results agree up to f64 rounding.
+    pub fn with_loop(mut self, kind: InnerLoop) -> NodeMatches {
+        self.allow_direct = kind == InnerLoop::Direct;
+        if kind == InnerLoop::Bits {
+            self.class = vec![0; self.nodes()];
+            self.class_bits = vec![0; self.words];
+            self.use_classes = false;
+        }
         self
     }
 
-    /// Whether [`evaluate_with`] uses the class sums (at most [`MAX_CLASSES`] classes).
-    pub fn uses_classes(&self) -> bool {
-        self.use_classes
+    /// The inner loop [`evaluate_with`] runs with this table.
+    pub fn inner_loop(&self) -> InnerLoop {
+        if self.allow_direct && self.words == 1 && (1..=DIRECT_MAX).contains(&self.exprs) {
+            InnerLoop::Direct
+        } else if self.use_classes {
+            InnerLoop::Classes
+        } else {
+            InnerLoop::Bits
+        }
     }
 
     /// Number of distinct match sets among the nodes (the empty set included).
@@ -660,6 +699,105 @@ fn for_bits(words: &[u64], mut f: impl FnMut(usize)) {
     }
 }
 
+/// Adds entry `c` of node `n` to bank `bank` of its class; returns the class.
+#[inline(always)]
+fn add_entry<N: Copy + Into<u32>>(
+    n: N,
+    c: &[f32; 3],
+    bank: usize,
+    class: &[u16],
+    sums: &mut [[f64; 4]],
+) -> usize {
+    let cl = class.get(n.into() as usize).copied().unwrap_or(0) as usize;
+    if let Some(s) = sums.get_mut(cl * BANKS + bank) {
+        add4(s, c);
+    }
+    cl
+}
+
+/// The per-entry loop for at most 64 classes: returns the mask of classes present. Kept
+/// out of line so its few registers are not spilled by the per-pixel code around it.
+#[inline(never)]
+fn accumulate_small<N: Copy + Into<u32>>(
+    ns: &[N],
+    cs: &[[f32; 3]],
+    class: &[u16],
+    sums: &mut [[f64; 4]],
+) -> u64 {
+    let mut touched = 0u64;
+    let (n4, c4) = (ns.chunks_exact(BANKS), cs.chunks_exact(BANKS));
+    let (nr, cr) = (n4.remainder(), c4.remainder());
+    for (n, c) in n4.zip(c4) {
+        for b in 0..BANKS {
+            touched |= 1u64 << (add_entry(n[b], &c[b], b, class, sums) & 63);
+        }
+    }
+    for (b, (n, c)) in nr.iter().zip(cr).enumerate() {
+        touched |= 1u64 << (add_entry(*n, c, b, class, sums) & 63);
+    }
+    touched
+}
+
+/// The per-entry loop for more than 64 classes: flags the classes present in `seen`.
+#[inline(never)]
+fn accumulate_flagged<N: Copy + Into<u32>>(
+    ns: &[N],
+    cs: &[[f32; 3]],
+    class: &[u16],
+    sums: &mut [[f64; 4]],
+    seen: &mut [bool],
+) {
+    for (i, (n, c)) in ns.iter().zip(cs).enumerate() {
+        let cl = add_entry(*n, c, i % BANKS, class, sums);
+        if let Some(f) = seen.get_mut(cl) {
+            *f = true;
+        }
+    }
+}
+
+/// Most expressions accumulated in registers by [`direct_pixel`].
+const DIRECT_MAX: usize = 4;
+
+/// One pixel's entries for `K` ≤ [`DIRECT_MAX`] expressions (one bit word per node): every
+/// entry goes to the beauty and, masked by its bits (a bitwise AND, so even a NaN in a
+/// non-matching entry stays out), to each expression — no branch on the data, accumulators
+/// in registers. Writes the sums into `acc[..K]` and returns the mask of expressions
+/// touched.
+#[inline(never)]
+fn direct_pixel<const K: usize, N: Copy + Into<u32>>(
+    ns: &[N],
+    cs: &[[f32; 3]],
+    bits: &[u64],
+    beauty: &mut [f64; 4],
+    acc: &mut [[f64; 4]],
+) -> u64 {
+    let mut a = [[0.0f64; 3]; K];
+    let mut count = [0u64; K];
+    let mut b = [0.0f64; 3];
+    let mut any = 0u64;
+    for (n, c) in ns.iter().zip(cs) {
+        let m = bits.get((*n).into() as usize).copied().unwrap_or(0);
+        any |= m;
+        let v = [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])];
+        for l in 0..3 {
+            b[l] += v[l];
+        }
+        for e in 0..K {
+            let bit = (m >> e) & 1;
+            count[e] += bit;
+            let mask = 0u64.wrapping_sub(bit);
+            for l in 0..3 {
+                a[e][l] += f64::from_bits(v[l].to_bits() & mask);
+            }
+        }
+    }
+    *beauty = [b[0], b[1], b[2], ns.len() as f64];
+    for ((dst, src), n) in acc.iter_mut().zip(a).zip(count) {
+        *dst = [src[0], src[1], src[2], n as f64];
+    }
+    any & ((1u64 << K) - 1)
+}
+
 /// Per-thread scratch of [`run_block`].
 struct Scratch {
     /// Per expression: RGB sum and entry count of the current pixel.
@@ -668,9 +806,32 @@ struct Scratch {
     emask: Vec<u64>,
     /// Per class and bank: RGB sum and count of the current pixel.
     sums: Vec<[f64; 4]>,
+    /// Per class: present in the current pixel (more than 64 classes).
+    seen: Vec<bool>,
 }
 
-#[inline(never)]
+/// Adds class `cl`'s banks of the current pixel to the beauty and to each of its
+/// expressions, and clears them.
+#[inline(always)]
+fn spread(sc: &mut Scratch, m: &NodeMatches, cl: usize, beauty: &mut [f64; 4]) {
+    let words = m.words;
+    let mut s = [0.0f64; 4];
+    if let Some(banks) = sc.sums.get_mut(cl * BANKS..(cl + 1) * BANKS) {
+        for b in banks.iter_mut() {
+            add_sum(&mut s, b);
+            *b = [0.0; 4];
+        }
+    }
+    add_sum(beauty, &s);
+    let Some(row) = m.class_bits.get(cl * words..(cl + 1) * words) else {
+        return;
+    };
+    for (e, r) in sc.emask.iter_mut().zip(row) {
+        *e |= r;
+    }
+    for_bits(row, |e| add_sum(&mut sc.acc[e], &s));
+}
+
 fn run_block<N: Copy + Into<u32>>(
     nodes: &[N],
     colours: &[[f32; 3]],
@@ -696,7 +857,16 @@ fn run_block<N: Copy + Into<u32>>(
         acc: vec![[0.0; 4]; k],
         emask: vec![0; words],
         sums: vec![[0.0; 4]; m.class_count() * BANKS],
+        seen: vec![false; m.class_count()],
     };
+    let small_classes = m.class_count() <= 64;
+    // Expressions accumulated directly in registers (0: use classes or bits).
+    let direct = if m.inner_loop() == InnerLoop::Direct {
+        k
+    } else {
+        0
+    };
+    let (mut last_samples, mut last_scale) = (1u32, 1.0f64);
     for span in &view.pixels {
         let start = span.start as usize;
         let end = start + span.len as usize;
@@ -711,37 +881,36 @@ fn run_block<N: Copy + Into<u32>>(
         }
         st.all_entries += ns.len() as u64;
         let mut beauty = [0.0f64; 4];
-        if m.use_classes {
-            // Branch-free per entry: one 4-wide add into the entry's class (bank i % 4).
-            for (i, (n, c)) in ns.iter().zip(cs).enumerate() {
-                let cl = m.class.get((*n).into() as usize).copied().unwrap_or(0) as usize;
-                if let Some(s) = sc.sums.get_mut(cl * BANKS + i % BANKS) {
-                    add4(s, c);
-                }
+        if direct > 0 {
+            // At most 4 expressions: accumulate in registers, each entry masked by its bits.
+            let row = match direct {
+                1 => direct_pixel::<1, N>(ns, cs, &m.bits, &mut beauty, &mut sc.acc),
+                2 => direct_pixel::<2, N>(ns, cs, &m.bits, &mut beauty, &mut sc.acc),
+                3 => direct_pixel::<3, N>(ns, cs, &m.bits, &mut beauty, &mut sc.acc),
+                _ => direct_pixel::<4, N>(ns, cs, &m.bits, &mut beauty, &mut sc.acc),
+            };
+            if let Some(e) = sc.emask.first_mut() {
+                *e = row;
             }
-            // Spread each class's sum over its expressions, once per class: a second pass
-            // over the (cached) entries finds the classes present.
+        } else if m.use_classes && small_classes {
+            // Branch-free per entry: one 4-wide add into the entry's class (bank i % 4);
+            // the classes present are a bit mask in a register.
+            let mut touched = accumulate_small(ns, cs, &m.class, &mut sc.sums);
+            while touched != 0 {
+                let cl = touched.trailing_zeros() as usize;
+                touched &= touched - 1;
+                spread(&mut sc, m, cl, &mut beauty);
+            }
+        } else if m.use_classes {
+            // As above, with a flag per class; a second pass over the (cached) entries
+            // finds the classes present.
+            accumulate_flagged(ns, cs, &m.class, &mut sc.sums, &mut sc.seen);
             for n in ns {
                 let cl = m.class.get((*n).into() as usize).copied().unwrap_or(0) as usize;
-                let Some(banks) = sc.sums.get_mut(cl * BANKS..(cl + 1) * BANKS) else {
-                    continue;
-                };
-                if banks.iter().all(|b| b[3] == 0.0) {
-                    continue; // spread already
+                if sc.seen.get(cl).copied().unwrap_or(false) {
+                    sc.seen[cl] = false;
+                    spread(&mut sc, m, cl, &mut beauty);
                 }
-                let mut s = [0.0f64; 4];
-                for b in banks.iter_mut() {
-                    add_sum(&mut s, b);
-                    *b = [0.0; 4];
-                }
-                add_sum(&mut beauty, &s);
-                let Some(row) = m.class_bits.get(cl * words..(cl + 1) * words) else {
-                    continue;
-                };
-                for (e, r) in sc.emask.iter_mut().zip(row) {
-                    *e |= r;
-                }
-                for_bits(row, |e| add_sum(&mut sc.acc[e], &s));
             }
         } else {
             for (n, c) in ns.iter().zip(cs) {
@@ -776,7 +945,14 @@ fn run_block<N: Copy + Into<u32>>(
         }
         let scale = match normalise {
             Normalise::Sum => 1.0,
-            Normalise::MeanPerSample if span.samples > 0 => 1.0 / f64::from(span.samples),
+            Normalise::MeanPerSample if span.samples > 0 => {
+                // Pixels mostly share one sample count: divide once per change.
+                if span.samples != last_samples {
+                    last_samples = span.samples;
+                    last_scale = 1.0 / f64::from(span.samples);
+                }
+                last_scale
+            }
             Normalise::MeanPerSample => {
                 if !ns.is_empty() {
                     st.no_samples += 1;
