@@ -8,15 +8,16 @@ use std::time::Instant;
 use clap::{Args, ValueEnum};
 use serde::Serialize;
 
+use pathlog::eval::spec::{ExprList, split_name};
 use pathlog::image::{Compression, ExrOptions, Layer, write_exr};
 use pathlog::log::format::{BlockCodec, ColourCodec, LogMode, ValuePolicy};
 use pathlog::log::{RenderInfo, WriterOptions};
-use pathlog::lpe::{self, Dialect, LpeSpec, presets};
+use pathlog::lpe::{Dialect, presets};
 use pathlog::trace::render::{RenderError, RenderOptions, RenderOutput, compile_reference, render};
 use pathlog::trace::scene::load_scene;
 use pathlog::trace::world::World;
 
-use crate::{Failure, bad_input, print_warnings};
+use crate::{Failure, bad_input};
 
 #[derive(Clone, Copy, ValueEnum)]
 pub enum LogModeArg {
@@ -121,28 +122,20 @@ fn parse_define(s: &str) -> Result<(String, String), String> {
     Ok((n.to_string(), v.to_string()))
 }
 
-/// A layer name: letters, digits, `_`, `-`; not empty.
-fn valid_layer_name(n: &str) -> bool {
-    !n.is_empty()
-        && n.chars()
-            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
-}
-
-/// `EXPR[=name]` or `PRESET[=name]` → (name, expression text).
-pub fn named_expression(arg: &str, k: usize) -> Result<(String, String), Failure> {
-    let (text, name) = match arg.rsplit_once('=') {
-        Some((t, n)) if valid_layer_name(n.trim()) => (t.trim(), Some(n.trim().to_string())),
-        _ => (arg.trim(), None),
+/// `EXPR[=name]` or `PRESET[=name]` (a preset when the text names one) into `list`.
+fn add_reference(list: &mut ExprList, arg: &str) -> Result<(), Failure> {
+    let (text, name) = split_name(arg);
+    let text = text.trim();
+    let looks_like_preset = text.chars().next().is_some_and(|c| c.is_ascii_lowercase())
+        && text
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | ':' | ',' | '-'));
+    let r = if looks_like_preset && presets::resolve(text).is_ok() {
+        list.add_preset(text, name, None)
+    } else {
+        list.add_expr(text, name, Dialect::VRay, None)
     };
-    let looks_like_preset = text
-        .chars()
-        .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | ':' | ',' | '-'))
-        && text.chars().next().is_some_and(|c| c.is_ascii_lowercase());
-    if looks_like_preset && let Ok(r) = presets::resolve(text) {
-        let name = name.unwrap_or_else(|| r.name.replace([':', ','], "_"));
-        return Ok((name, r.expr));
-    }
-    Ok((name.unwrap_or_else(|| format!("ref{k}")), text.to_string()))
+    r.map_err(|e| bad_input(format!("--reference-lpe {arg}: {e}")))
 }
 
 #[derive(Serialize)]
@@ -273,23 +266,21 @@ pub fn render_scene(a: &RenderArgs) -> Result<Rendered, Failure> {
     }
     let world = World::build(&desc, width, height).map_err(|e| bad_input(e.to_string()))?;
 
-    let mut specs = Vec::new();
-    for (k, r) in a.reference_lpe.iter().enumerate() {
-        let (name, text) = named_expression(r, k + 1)?;
-        if specs.iter().any(|s: &LpeSpec| s.name == name) {
-            return Err(bad_input(format!(
-                "render: two reference layers are called `{name}`"
-            )));
-        }
-        let parsed = lpe::parse::parse(&text, Dialect::VRay)
-            .map_err(|e| bad_input(format!("--reference-lpe {name}: {e}")))?;
-        print_warnings(&parsed.warnings, &text);
-        specs.push(LpeSpec {
-            name,
-            expr: parsed.expr,
-            lights: None,
-        });
+    let mut list = ExprList::new();
+    for r in &a.reference_lpe {
+        add_reference(&mut list, r)?;
     }
+    let specs = if list.items.is_empty() {
+        Vec::new()
+    } else {
+        let (specs, warnings) = list
+            .parse()
+            .map_err(|e| bad_input(format!("--reference-lpe: {e}")))?;
+        for w in &warnings {
+            eprintln!("warning: {w}");
+        }
+        specs
+    };
     let set = compile_reference(&world, &specs)
         .map_err(|e| bad_input(format!("--reference-lpe: {e}")))?;
 
@@ -380,9 +371,15 @@ pub fn render_scene(a: &RenderArgs) -> Result<Rendered, Failure> {
                 pixels: img,
             });
         }
-        let mut attrs = vec![("pathlog/scene".to_string(), a.scene.display().to_string())];
-        for (s, r) in specs.iter().zip(&a.reference_lpe) {
-            attrs.push((format!("pathlog/lpe/{}", s.name), r.clone()));
+        let mut attrs = vec![
+            ("pathlog.scene".to_string(), a.scene.display().to_string()),
+            (
+                "pathlog.software".to_string(),
+                format!("pathlog {}", env!("CARGO_PKG_VERSION")),
+            ),
+        ];
+        for x in &list.items {
+            attrs.push((format!("pathlog.layer.{}.expr", x.name), x.text.clone()));
         }
         write_exr(
             path,
@@ -583,21 +580,23 @@ pub fn run_demo(a: DemoArgs) -> Result<(), Failure> {
     );
 
     let t = Instant::now();
-    let mut specs = Vec::new();
-    let mut texts = Vec::new();
+    let mut list = ExprList::new();
     for p in presets::all() {
-        let spec = demo_preset_spec(p);
-        let resolved = presets::resolve(&spec).map_err(|e| fail(e.to_string()))?;
-        let expr = lpe::parse::parse(&resolved.expr, Dialect::VRay)
-            .map_err(|e| fail(format!("preset {spec}: {e}")))?
-            .expr;
-        specs.push(LpeSpec {
-            name: pathlog::eval::spec::preset_layer_name(&resolved.name),
-            expr,
-            lights: None,
-        });
-        texts.push((spec, resolved.expr));
+        list.add_preset(&demo_preset_spec(p), None, None)
+            .map_err(|e| fail(e.to_string()))?;
     }
+    let (specs, _) = list.parse().map_err(|e| fail(e.to_string()))?;
+    let texts: Vec<(String, String)> = list
+        .items
+        .iter()
+        .map(|x| {
+            let spec = match &x.source {
+                pathlog::eval::spec::ExprSource::Preset(p) => p.clone(),
+                pathlog::eval::spec::ExprSource::Expr(e) => e.clone(),
+            };
+            (spec, x.text.clone())
+        })
+        .collect();
     println!(
         "2/2  evaluating all {} presets from the log ...",
         specs.len()
@@ -614,14 +613,14 @@ pub fn run_demo(a: DemoArgs) -> Result<(), Failure> {
     .map_err(|e| fail(e.to_string()))?;
     let eval_seconds = t.elapsed().as_secs_f64();
     let mut layers = Vec::new();
-    let mut attrs = vec![("pathlog/source_log".to_string(), log.display().to_string())];
+    let mut attrs = vec![("pathlog.log".to_string(), log.display().to_string())];
     for (l, (spec, expr)) in ev.layers.iter().zip(&texts) {
         layers.push(Layer {
             name: Some(l.name.as_str()),
             pixels: &l.pixels,
         });
         attrs.push((
-            format!("pathlog/lpe/{}", l.name),
+            format!("pathlog.layer.{}.expr", l.name),
             format!("{spec} = {expr}"),
         ));
     }
