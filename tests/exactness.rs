@@ -102,18 +102,10 @@ fn check_scene(
         threads: 2,
         log: Some((log.clone(), WriterOptions::default())),
         info: RenderInfo {
-            width: 0,
-            height: 0,
-            spp: 0,
-            sample_range: (0, 0),
             scene_path: scene.into(),
-            scene_hash: String::new(),
             max_depth: desc.integrator.max_depth,
-            seed: 0,
-            filter: "box".into(),
-            crop: None,
-            extra: Default::default(),
             software: "test".into(),
+            ..Default::default()
         },
     };
     let out = render(&world, &opts, Some(&set), &|_| {}, &AtomicBool::new(false)).unwrap();

@@ -76,18 +76,10 @@ impl<'a> Job<'a> {
             threads: self.threads,
             log: self.log.clone().map(|p| (p, WriterOptions::default())),
             info: RenderInfo {
-                width: 0,
-                height: 0,
-                spp: 0,
-                sample_range: (0, 0),
                 scene_path: self.scene.into(),
-                scene_hash: String::new(),
                 max_depth: desc.integrator.max_depth,
-                seed: 0,
-                filter: "box".into(),
-                crop: None,
-                extra: Default::default(),
                 software: "test".into(),
+                ..Default::default()
             },
         };
         render(
@@ -323,18 +315,10 @@ fn cancelled_render_leaves_no_file() {
         threads: 1,
         log: Some((path.clone(), WriterOptions::default())),
         info: RenderInfo {
-            width: 0,
-            height: 0,
-            spp: 0,
-            sample_range: (0, 0),
             scene_path: String::new(),
-            scene_hash: String::new(),
             max_depth: -1,
-            seed: 0,
-            filter: "box".into(),
-            crop: None,
-            extra: Default::default(),
             software: "test".into(),
+            ..Default::default()
         },
     };
     let cancel = AtomicBool::new(false);
