@@ -102,8 +102,9 @@ impl ValueCounts {
 #[derive(Debug, Default)]
 struct PixelAcc {
     samples: u32,
-    /// Aggregated: node → f64 sums (in the order contributions arrive).
-    sums: rustc_hash::FxHashMap<u32, [f64; 3]>,
+    /// Aggregated: (node, f64 sums in the order contributions arrive), one per node, in order
+    /// of first contribution; [`BlockBuilder::slots`] finds a node's entry.
+    sums: Vec<(u32, [f64; 3])>,
     /// Samples mode: every contribution.
     list: Vec<Entry>,
 }
@@ -119,6 +120,9 @@ pub struct BlockBuilder {
     pixels: Vec<(u32, PixelAcc)>,
     index: rustc_hash::FxHashMap<u32, usize>,
     last: usize,
+    /// Aggregated: node → position in the `last` pixel's `sums`. One map reused for every
+    /// pixel (rebuilt when the pixel changes), so adding allocates nothing once warm.
+    slots: rustc_hash::FxHashMap<u32, u32>,
     counts: ValueCounts,
 }
 
@@ -130,6 +134,7 @@ impl BlockBuilder {
             pixels: Vec::new(),
             index: Default::default(),
             last: usize::MAX,
+            slots: Default::default(),
             counts: ValueCounts::default(),
         }
     }
@@ -152,13 +157,23 @@ impl BlockBuilder {
                 return;
             }
         }
-        let mode = self.mode;
-        let acc = self.acc(pixel.0);
-        match mode {
+        self.select(pixel.0);
+        let acc = &mut self.pixels[self.last].1;
+        match self.mode {
             LogMode::Aggregated => {
-                let s = acc.sums.entry(node.0).or_insert([0.0; 3]);
-                for c in 0..3 {
-                    s[c] += f64::from(rgb[c]);
+                let rgb = rgb.map(f64::from);
+                match self.slots.entry(node.0) {
+                    std::collections::hash_map::Entry::Occupied(slot) => {
+                        let s = &mut acc.sums[*slot.get() as usize].1;
+                        for c in 0..3 {
+                            s[c] += rgb[c];
+                        }
+                    }
+                    std::collections::hash_map::Entry::Vacant(slot) => {
+                        slot.insert(acc.sums.len() as u32);
+                        // 0 + x, as the first addition to a zeroed sum did (-0 becomes +0).
+                        acc.sums.push((node.0, rgb.map(|v| 0.0 + v)));
+                    }
                 }
             }
             LogMode::Samples => acc.list.push(Entry {
@@ -172,17 +187,26 @@ impl BlockBuilder {
     /// Adds `n` to the pixel's sample count (call once per sample, or once per pixel with
     /// the total; a pixel with samples but no contribution is stored too).
     pub fn add_samples(&mut self, pixel: PixelId, n: u32) {
-        self.acc(pixel.0).samples += n;
+        self.select(pixel.0);
+        self.pixels[self.last].1.samples += n;
     }
 
-    fn acc(&mut self, pixel: u32) -> &mut PixelAcc {
-        if self.pixels.get(self.last).is_none_or(|p| p.0 != pixel) {
-            self.last = *self.index.entry(pixel).or_insert_with(|| {
-                self.pixels.push((pixel, PixelAcc::default()));
-                self.pixels.len() - 1
-            });
+    /// Makes `pixel` the `last` one (creating it if new) and `slots` its node index.
+    fn select(&mut self, pixel: u32) {
+        if self.pixels.get(self.last).is_some_and(|p| p.0 == pixel) {
+            return;
         }
-        &mut self.pixels[self.last].1
+        self.last = *self.index.entry(pixel).or_insert_with(|| {
+            self.pixels.push((pixel, PixelAcc::default()));
+            self.pixels.len() - 1
+        });
+        self.slots.clear();
+        let sums = &self.pixels[self.last].1.sums;
+        self.slots.extend(
+            sums.iter()
+                .enumerate()
+                .map(|(i, &(node, _))| (node, i as u32)),
+        );
     }
 
     pub fn is_empty(&self) -> bool {
@@ -202,19 +226,25 @@ impl BlockBuilder {
         self.pixels.sort_unstable_by_key(|p| p.0);
         let mut out = Vec::with_capacity(self.pixels.len());
         for (pixel, acc) in self.pixels {
-            let mut entries: Vec<Entry> = match self.mode {
-                LogMode::Aggregated => acc
-                    .sums
-                    .into_iter()
-                    .map(|(node, s)| Entry {
-                        node,
-                        sample: 0,
-                        rgb: [s[0] as f32, s[1] as f32, s[2] as f32],
-                    })
-                    .collect(),
-                LogMode::Samples => acc.list,
+            let entries: Vec<Entry> = match self.mode {
+                LogMode::Aggregated => {
+                    // One entry per node: the order among equal keys cannot matter.
+                    let mut sums = acc.sums;
+                    sums.sort_unstable_by_key(|&(node, _)| node);
+                    sums.into_iter()
+                        .map(|(node, s)| Entry {
+                            node,
+                            sample: 0,
+                            rgb: [s[0] as f32, s[1] as f32, s[2] as f32],
+                        })
+                        .collect()
+                }
+                LogMode::Samples => {
+                    let mut list = acc.list;
+                    list.sort_by_key(|e| (e.node, e.sample));
+                    list
+                }
             };
-            entries.sort_by_key(|e| (e.node, e.sample));
             out.push(PixelData {
                 pixel,
                 samples: acc.samples,

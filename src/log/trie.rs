@@ -11,6 +11,7 @@
 
 use std::hash::BuildHasher;
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicU32, Ordering};
 
 use crate::event::{
     Alphabet, Event, EventString, EventType, LightId, MaterialId, ObjectId, Scatter, is_valid_kind,
@@ -58,9 +59,19 @@ impl Default for TrieCache {
 
 /// Builds the trie concurrently: any number of threads call [`TrieBuilder::child`].
 pub struct TrieBuilder {
-    shards: Vec<Mutex<rustc_hash::FxHashMap<(u32, Event), u32>>>,
-    nodes: Mutex<Vec<(u32, Event)>>,
+    shards: Vec<Mutex<Shard>>,
+    /// Number of nodes handed out, the root included: the next id.
+    len: AtomicU32,
     hasher: rustc_hash::FxBuildHasher,
+}
+
+/// The nodes whose (parent, event) hash to one shard: ids are drawn from the shared counter
+/// under the shard's lock, so one lock covers a lookup and a creation.
+#[derive(Default)]
+struct Shard {
+    map: rustc_hash::FxHashMap<(u32, Event), u32>,
+    /// (id, parent, event) of the nodes this shard created.
+    created: Vec<(u32, u32, Event)>,
 }
 
 impl Default for TrieBuilder {
@@ -81,7 +92,7 @@ impl TrieBuilder {
             shards: (0..SHARDS)
                 .map(|_| Mutex::new(Default::default()))
                 .collect(),
-            nodes: Mutex::new(vec![(u32::MAX, Event::camera())]),
+            len: AtomicU32::new(1),
             hasher: Default::default(),
         }
     }
@@ -91,17 +102,15 @@ impl TrieBuilder {
         let key = (parent.0, event);
         // The high bits of Fx hashes are the well-mixed ones.
         let shard = &self.shards[(self.hasher.hash_one(key) >> 60) as usize % SHARDS];
-        let mut map = lock(shard);
-        if let Some(&id) = map.get(&key) {
-            return NodeId(id);
-        }
-        let id = {
-            let mut nodes = lock(&self.nodes);
-            let id = u32::try_from(nodes.len()).expect("more than 2^32 trie nodes");
-            nodes.push(key);
+        let mut guard = lock(shard);
+        let Shard { map, created } = &mut *guard;
+        // One probe for both the lookup and the insertion of a new node.
+        let id = *map.entry(key).or_insert_with(|| {
+            let id = self.len.fetch_add(1, Ordering::Relaxed);
+            assert!(id != u32::MAX, "more than 2^32 trie nodes");
+            created.push((id, parent.0, event));
             id
-        };
-        map.insert(key, id);
+        });
         NodeId(id)
     }
 
@@ -128,7 +137,7 @@ impl TrieBuilder {
 
     /// Number of nodes so far, the root included.
     pub fn len(&self) -> usize {
-        lock(&self.nodes).len()
+        self.len.load(Ordering::Relaxed) as usize
     }
 
     pub fn is_empty(&self) -> bool {
@@ -138,14 +147,32 @@ impl TrieBuilder {
     /// Renumbers in depth-first preorder (children by event order). Returns the finished
     /// trie and the map from builder ids to final ids.
     pub fn finish(self) -> (PathTrie, Vec<u32>) {
-        let nodes = self.nodes.into_inner().unwrap_or_else(|e| e.into_inner());
-        let n = nodes.len();
-        let mut children: Vec<Vec<u32>> = vec![Vec::new(); n];
-        for (id, &(parent, _)) in nodes.iter().enumerate().skip(1) {
-            children[parent as usize].push(id as u32);
+        let n = self.len.into_inner() as usize;
+        let mut nodes = vec![(u32::MAX, Event::camera()); n];
+        for shard in self.shards {
+            let shard = shard.into_inner().unwrap_or_else(|e| e.into_inner());
+            for (id, parent, event) in shard.created {
+                nodes[id as usize] = (parent, event);
+            }
         }
-        for c in &mut children {
-            c.sort_unstable_by_key(|&id| nodes[id as usize].1);
+        // Children lists in one array (`kids[first[p]..first[p + 1]]` are `p`'s), each
+        // sorted by event (siblings' events are distinct).
+        let mut first = vec![0usize; n + 1];
+        for &(parent, _) in &nodes[1..] {
+            first[parent as usize + 1] += 1;
+        }
+        for i in 0..n {
+            first[i + 1] += first[i];
+        }
+        let mut fill = first.clone();
+        let mut kids = vec![0u32; n.saturating_sub(1)];
+        for (id, &(parent, _)) in nodes.iter().enumerate().skip(1) {
+            kids[fill[parent as usize]] = id as u32;
+            fill[parent as usize] += 1;
+        }
+        drop(fill);
+        for p in 0..n {
+            kids[first[p]..first[p + 1]].sort_unstable_by_key(|&id| nodes[id as usize].1);
         }
         let mut perm = vec![u32::MAX; n];
         let mut parents = Vec::with_capacity(n);
@@ -158,7 +185,8 @@ impl TrieBuilder {
             let (p, e) = nodes[old as usize];
             parents.push(if old == 0 { u32::MAX } else { perm[p as usize] });
             events.push(e);
-            stack.extend(children[old as usize].iter().rev());
+            let o = old as usize;
+            stack.extend(kids[first[o]..first[o + 1]].iter().rev());
         }
         (PathTrie { parents, events }, perm)
     }

@@ -472,8 +472,13 @@ impl BlockSink<'_, '_> {
                     rgb: v.rgb(k),
                 })
                 .collect();
-            // Stable: entries equal in (node, sample) keep the order they were added in.
-            entries.sort_by_key(|e| (e.node, e.sample));
+            if self.opts.mode == LogMode::Aggregated {
+                // A pixel has one entry per node (the renumbering is a bijection).
+                entries.sort_unstable_by_key(|e| e.node);
+            } else {
+                // Stable: entries equal in (node, sample) keep the order they were added in.
+                entries.sort_by_key(|e| (e.node, e.sample));
+            }
             pending.push(PixelData {
                 pixel: span.pixel.0,
                 samples: span.samples,

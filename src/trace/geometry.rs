@@ -317,7 +317,7 @@ impl Geometry {
 
     /// Distance to `prim` along the ray, `INFINITY` when outside (tmin, tmax); `bary` gets the
     /// triangle's barycentrics.
-    #[inline]
+    #[inline(always)]
     fn intersect_prim(
         &self,
         prim: Prim,
@@ -379,7 +379,7 @@ impl Geometry {
         // (BVH primitive, barycentrics, t)
         let mut best = (u32::MAX, Vec2::ZERO, f32::INFINITY);
         let mut bary = Vec2::ZERO;
-        bvh.ray_traverse(ray, &mut ray_hit, |r, id| {
+        let f = |r: &Ray, id: usize| {
             let limit = (r.tmax - BVH_BACKOFF).min(tmax);
             let t = self.intersect_prim(self.prims[id], &sheared, tmin, limit, &mut bary);
             let shifted = t + BVH_BACKOFF;
@@ -388,7 +388,8 @@ impl Geometry {
                 best = (id as u32, bary, t);
             }
             shifted
-        });
+        };
+        bvh.ray_traverse(ray, &mut ray_hit, f);
         if best.0 == u32::MAX {
             return None;
         }
@@ -487,7 +488,7 @@ impl Geometry {
         };
         let sheared = ShearedRay::new(o, d);
         let mut bary = Vec2::ZERO;
-        !bvh.ray_traverse_miss(ray, |r, id| {
+        let f = |r: &Ray, id: usize| {
             let t = self.intersect_prim(self.prims[id], &sheared, tmin, tmax, &mut bary);
             // Any hit in (tmin, tmax) must count, whatever rounding did to r.tmax.
             if t.is_finite() {
@@ -495,7 +496,8 @@ impl Geometry {
             } else {
                 f32::INFINITY
             }
-        })
+        };
+        !bvh.ray_traverse_miss(ray, f)
     }
 
     pub fn shape_count(&self) -> usize {
@@ -581,9 +583,9 @@ const BVH_BACKOFF: f32 = 2e-4;
 struct ShearedRay {
     o: Vec3,
     d: Vec3,
-    kx: usize,
-    ky: usize,
+    /// The dominant axis of `d`, and whether the other two are swapped (to keep the winding).
     kz: usize,
+    swap: bool,
     shear: Vec3,
 }
 
@@ -600,25 +602,44 @@ impl ShearedRay {
         let mut kx = (kz + 1) % 3;
         let mut ky = (kx + 1) % 3;
         // Keep the winding of the sheared triangle.
-        if d[kz] < 0.0 {
+        let swap = d[kz] < 0.0;
+        if swap {
             std::mem::swap(&mut kx, &mut ky);
         }
         let shear = Vec3::new(d[kx] / d[kz], d[ky] / d[kz], 1.0 / d[kz]);
         ShearedRay {
             o,
             d,
-            kx,
-            ky,
             kz,
+            swap,
             shear,
         }
     }
 
     /// `(t, (b1, b2))` of the hit, barycentrics weighting `v1` and `v2`.
     #[inline]
-    fn triangle(&self, [v0, v1, v2]: [Vec3; 3]) -> Option<(f32, Vec2)> {
-        let (a, b, c) = (v0 - self.o, v1 - self.o, v2 - self.o);
-        let (kx, ky, kz, s) = (self.kx, self.ky, self.kz, self.shear);
+    fn triangle(&self, v: [Vec3; 3]) -> Option<(f32, Vec2)> {
+        // The axis permutation as constants: no run-time component indexing per vertex.
+        match (self.kz, self.swap) {
+            (0, false) => self.triangle_in::<1, 2, 0>(v),
+            (0, true) => self.triangle_in::<2, 1, 0>(v),
+            (1, false) => self.triangle_in::<2, 0, 1>(v),
+            (1, true) => self.triangle_in::<0, 2, 1>(v),
+            (_, false) => self.triangle_in::<0, 1, 2>(v),
+            (_, true) => self.triangle_in::<1, 0, 2>(v),
+        }
+    }
+
+    /// [`ShearedRay::triangle`] with the permutation (kx, ky, kz) = (`KX`, `KY`, `KZ`).
+    #[inline(always)]
+    fn triangle_in<const KX: usize, const KY: usize, const KZ: usize>(
+        &self,
+        [v0, v1, v2]: [Vec3; 3],
+    ) -> Option<(f32, Vec2)> {
+        let a = (v0 - self.o).to_array();
+        let b = (v1 - self.o).to_array();
+        let c = (v2 - self.o).to_array();
+        let (kx, ky, kz, s) = (KX, KY, KZ, self.shear);
         let ax = a[kx] - s.x * a[kz];
         let ay = a[ky] - s.y * a[kz];
         let bx = b[kx] - s.x * b[kz];

@@ -26,7 +26,7 @@ use glam::Vec3;
 use crate::event::Event;
 use crate::trace::bsdf::Frame;
 use crate::trace::geometry::offset_origin;
-use crate::trace::sampler::Sampler;
+use crate::trace::sampler::{PixelSeeds, Sampler};
 use crate::trace::world::{World, power_heuristic};
 
 /// Receives the paths and contributions of one sample. `Prefix` is the sink's handle on a
@@ -50,18 +50,29 @@ pub struct TraceStats {
     pub contributions: u64,
 }
 
-/// Traces sample `index` of pixel (`x`, `y`).
+/// Sampler dimensions a path uses: the pixel jitter, then 6 per scattering vertex.
+const DIMS_PER_VERTEX: u32 = 6;
+
+/// Makes `seeds` the sampler seeds of pixel (`x`, `y`) for [`trace_sample`], with as many
+/// dimensions cached as paths of `world.max_depth` use (at most 64).
+pub fn pixel_seeds(world: &World, seed: u64, x: u32, y: u32, seeds: &mut PixelSeeds) {
+    let vertices = (world.max_depth.max(1) - 1).min(16) as u32;
+    let dims = (1 + DIMS_PER_VERTEX * vertices).min(64);
+    seeds.fill(seed, y * world.camera.width + x, dims);
+}
+
+/// Traces sample `index` of pixel (`x`, `y`), whose sampler seeds are `seeds`
+/// ([`pixel_seeds`]).
 pub fn trace_sample<S: PathSink>(
     world: &World,
-    seed: u64,
+    seeds: &PixelSeeds,
     x: u32,
     y: u32,
     index: u32,
     sink: &mut S,
     stats: &mut TraceStats,
 ) {
-    let pixel = y * world.camera.width + x;
-    let mut rng = Sampler::new(seed, pixel, index);
+    let mut rng = Sampler::with_seeds(seeds, index);
     let (jx, jy) = rng.next_2d();
     let (mut o, mut d, mut tmin, mut tmax) = world.camera.ray(x as f32 + jx, y as f32 + jy);
     let mut prefix = sink.camera();

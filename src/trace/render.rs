@@ -25,7 +25,8 @@ use crate::log::block::BlockBuilder;
 use crate::log::{LogError, LogSummary, LogWriter, NodeId, PixelId, RenderInfo, WriterOptions};
 use crate::lpe::set::Cursor;
 use crate::lpe::{LpeSet, LpeSpec};
-use crate::trace::integrator::{PathSink, TraceStats, trace_sample};
+use crate::trace::integrator::{PathSink, TraceStats, pixel_seeds, trace_sample};
+use crate::trace::sampler::PixelSeeds;
 use crate::trace::world::World;
 
 /// Edge length of a render tile, in pixels.
@@ -83,7 +84,7 @@ pub enum RenderError {
 struct TileSink<'a> {
     writer: Option<&'a LogWriter>,
     /// (parent node, event key) → child node, in front of the writer's shared trie.
-    cache: rustc_hash::FxHashMap<(u32, u64), u32>,
+    cache: ChildCache,
     set: Option<&'a LpeSet>,
     block: Option<BlockBuilder>,
     pixel: PixelId,
@@ -99,26 +100,68 @@ struct Prefix {
     cursor: Option<Cursor>,
 }
 
-/// Entries of a sink's trie cache before it is cleared (bounded memory).
-const CACHE_CAPACITY: usize = 1 << 18;
+/// Slots of a sink's trie cache (a power of two; 16 bytes each, so 1 MiB per thread).
+const CACHE_SLOTS_LOG2: u32 = 16;
 
-/// The cache key of the camera event (scatter keys are even, light keys odd and small).
-const CAMERA_KEY: u64 = u64::MAX;
+/// A direct-mapped cache (parent node, event key) → child node in front of the writer's
+/// shared trie: one slot per hash, a newer entry evicts an older one, so memory is fixed and
+/// a lookup is one multiply and one load.
+struct ChildCache {
+    /// (parent << 32 | key, child); `EMPTY` tags are free. Allocated at the first lookup.
+    slots: Vec<(u64, u32)>,
+    /// The `C` child of the root (`u32::MAX` until known).
+    camera: u32,
+}
+
+impl ChildCache {
+    const EMPTY: u64 = u64::MAX;
+
+    fn new() -> ChildCache {
+        ChildCache {
+            slots: Vec::new(),
+            camera: u32::MAX,
+        }
+    }
+
+    #[inline]
+    fn slot(tag: u64) -> usize {
+        (tag.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> (64 - CACHE_SLOTS_LOG2)) as usize
+    }
+}
 
 impl TileSink<'_> {
+    /// The child of `parent` by `e`, whose [`World`] key is `key`.
+    #[inline]
     fn child(&mut self, parent: NodeId, e: Event, key: u64) -> NodeId {
-        if let Some(&n) = self.cache.get(&(parent.0, key)) {
-            return NodeId(n);
-        }
         let Some(w) = self.writer else {
             return parent;
         };
-        let n = w.trie().child(parent, e);
-        if self.cache.len() >= CACHE_CAPACITY {
-            self.cache.clear();
+        // Keys are small (shape and lobe, or light); a huge one just bypasses the cache.
+        let key = match u32::try_from(key) {
+            Ok(k) if k != u32::MAX => k,
+            _ => return w.trie().child(parent, e),
+        };
+        let tag = u64::from(parent.0) << 32 | u64::from(key);
+        let cache = &mut self.cache;
+        if cache.slots.is_empty() {
+            cache.slots = vec![(ChildCache::EMPTY, 0); 1 << CACHE_SLOTS_LOG2];
         }
-        self.cache.insert((parent.0, key), n.0);
-        n
+        let slot = &mut cache.slots[ChildCache::slot(tag)];
+        if slot.0 != tag {
+            *slot = (tag, w.trie().child(parent, e).0);
+        }
+        NodeId(slot.1)
+    }
+
+    /// The `C` child of the root.
+    fn camera_node(&mut self) -> NodeId {
+        let Some(w) = self.writer else {
+            return NodeId::ROOT;
+        };
+        if self.cache.camera == u32::MAX {
+            self.cache.camera = w.trie().child(NodeId::ROOT, Event::camera()).0;
+        }
+        NodeId(self.cache.camera)
     }
 }
 
@@ -132,15 +175,12 @@ impl PathSink for TileSink<'_> {
             c
         });
         // The trie's root is an empty placeholder: every path starts with its `C` child.
-        let node = self.child(NodeId::ROOT, Event::camera(), CAMERA_KEY);
+        let node = self.camera_node();
         Prefix { node, cursor }
     }
 
     fn extend(&mut self, p: &Prefix, e: Event, key: u64) -> Prefix {
-        let node = match self.writer {
-            Some(_) => self.child(p.node, e, key),
-            None => p.node,
-        };
+        let node = self.child(p.node, e, key);
         let cursor = match (self.set, &p.cursor) {
             (Some(s), Some(c)) => {
                 let mut c = c.clone();
@@ -237,7 +277,7 @@ pub fn render(
         tiles.par_iter().for_each_init(
             || TileSink {
                 writer: writer.as_ref(),
-                cache: Default::default(),
+                cache: ChildCache::new(),
                 set: reference,
                 block: None,
                 pixel: PixelId(0),
@@ -252,6 +292,7 @@ pub fn render(
                 }
                 sink.block = writer.as_ref().map(|w| w.new_block());
                 let mut st = TraceStats::default();
+                let mut seeds = PixelSeeds::default();
                 let x1 = (x0 + TILE).min(width);
                 let y1 = (y0 + TILE).min(height);
                 let mut tile_beauty = Vec::with_capacity(((x1 - x0) * (y1 - y0)) as usize);
@@ -261,9 +302,10 @@ pub fn render(
                         sink.pixel = PixelId::new(x, y, width);
                         sink.beauty = [0.0; 3];
                         sink.reference.iter_mut().for_each(|r| *r = [0.0; 3]);
+                        pixel_seeds(world, options.seed, x, y, &mut seeds);
                         for s in s0..s1 {
                             sink.sample = s;
-                            trace_sample(world, options.seed, x, y, s, sink, &mut st);
+                            trace_sample(world, &seeds, x, y, s, sink, &mut st);
                         }
                         if let Some(b) = sink.block.as_mut() {
                             b.add_samples(sink.pixel, spp_here);
