@@ -16,22 +16,13 @@ use pathlog::log::writer::{LogWriter, WriterOptions};
 use pathlog::log::{BlockCodec, ColourCodec, LogMode, RenderInfo, ValuePolicy};
 use rayon::prelude::*;
 
+mod common;
+use common::{hash, unit};
+
 const W: u32 = 256;
 const H: u32 = 256;
 const SPP: u32 = 16;
 const TILE: u32 = 32;
-
-fn hash(mut x: u64) -> u64 {
-    x ^= x >> 33;
-    x = x.wrapping_mul(0xff51_afd7_ed55_8ccd);
-    x ^= x >> 33;
-    x = x.wrapping_mul(0xc4ce_b9fe_1a85_ec53);
-    x ^ (x >> 33)
-}
-
-fn unit(x: u64) -> f32 {
-    (hash(x) >> 40) as f32 / (1u64 << 24) as f32
-}
 
 fn alphabet() -> Alphabet {
     let mut a = Alphabet::new();
