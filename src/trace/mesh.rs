@@ -10,6 +10,11 @@
 //! - Normals and uvs are kept only when every face corner has one; otherwise the mesh has
 //!   none (the tracer then uses face normals).
 //! - Out-of-range or zero indices, non-finite positions and meshes without a face are errors.
+//!
+//! OBJ is read by a small parser of its own rather than the `tobj` crate: `tobj`'s errors
+//! carry no position, and a broken mesh must be reported with the line of the mesh file
+//! (the scene-format contract: errors name the file and the line). PLY, a binary format
+//! with typed properties, is read with `ply-rs-bw`.
 
 use std::collections::HashMap;
 use std::path::Path;
