@@ -654,15 +654,17 @@ pub fn run_demo(a: DemoArgs) -> Result<(), Failure> {
         println!("       {:>6.2}%  {n}", s * 100.0);
     }
     let (cx, cy) = (a.size / 2, a.size * 3 / 4);
+    // The binary as it was invoked (`target/release/pathlog` under `cargo run`).
+    let bin = std::env::args().next().unwrap_or_else(|| "pathlog".into());
     println!("\nnext, try:");
     println!(
-        "  pathlog explain {} --lpe 'C<RD>L' --pixel {cx},{cy}",
+        "  {bin} explain {} --lpe 'C<RD>L' --pixel {cx},{cy}",
         log.display()
     );
     println!(
-        "  pathlog eval {} --lpe \"C<RD'floor'>.*L=floor_bounce\" --out floor.exr",
+        "  {bin} eval {} --lpe \"C<RD'floor'>.*L=floor_bounce\" --out floor.exr",
         log.display()
     );
-    println!("  pathlog strings {} --top 10", log.display());
+    println!("  {bin} strings {} --top 10", log.display());
     Ok(())
 }
