@@ -128,6 +128,20 @@ pub struct UnsupportedBsdf {
     pub at: SrcLoc,
 }
 
+/// The most non-delta lobes a BSDF has ([`Bsdf::nee_lobes`]); the integrator keeps their
+/// values in an array of this size.
+pub const MAX_NEE_LOBES: usize = 2;
+
+const _: () = assert!(
+    Diffuse::LOBES.len() <= MAX_NEE_LOBES
+        && Conductor::LOBES.len() <= MAX_NEE_LOBES
+        && Dielectric::LOBES.len() <= MAX_NEE_LOBES
+        && RoughConductor::LOBES.len() <= MAX_NEE_LOBES
+        && RoughDielectric::LOBES.len() <= MAX_NEE_LOBES
+        && Plastic::LOBES.len() <= MAX_NEE_LOBES
+        && RoughPlastic::LOBES.len() <= MAX_NEE_LOBES
+);
+
 /// The BSDFs, a closed enum for the hot loop.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Bsdf {
@@ -313,7 +327,7 @@ impl Bsdf {
         }
     }
 
-    /// The non-delta lobes next-event estimation evaluates.
+    /// The non-delta lobes next-event estimation evaluates (at most [`MAX_NEE_LOBES`]).
     pub fn nee_lobes(&self) -> &'static [Lobe] {
         match self {
             Bsdf::Diffuse(_) => Diffuse::LOBES,

@@ -24,10 +24,10 @@
 use glam::Vec3;
 
 use crate::event::Event;
-use crate::trace::bsdf::Frame;
+use crate::trace::bsdf::{Frame, MAX_NEE_LOBES};
 use crate::trace::geometry::offset_origin;
 use crate::trace::sampler::{PixelSeeds, Sampler};
-use crate::trace::world::{World, power_heuristic};
+use crate::trace::world::{Light, World, power_heuristic};
 
 /// Receives the paths and contributions of one sample. `Prefix` is the sink's handle on a
 /// path prefix (a trie node, DFA cursors, or nothing).
@@ -98,7 +98,7 @@ pub fn trace_sample<S: PathSink>(
             // Escaped: the environment, if any.
             if let Some(l) = world.env
                 && !(depth == 0 && world.hide_emitters)
-                && let crate::trace::world::Light::Constant { radiance } = world.lights[l]
+                && let Light::Constant { radiance } = world.lights[l]
             {
                 let w = match prev_pdf {
                     Some(p) => power_heuristic(p, world.env_pdf()),
@@ -134,12 +134,17 @@ pub fn trace_sample<S: PathSink>(
             && let Some((l, ls)) = world.sample_light(hit.p, u_pick, u_light, u_tri)
         {
             let wi = frame.to_local(ls.wi);
-            let f = bsdf.eval(wo, wi);
-            if f != Vec3::ZERO {
+            // Each lobe's share of f·|cos θ|, evaluated once (they sum to `Bsdf::eval`).
+            let lobes = bsdf.nee_lobes();
+            let mut f = [Vec3::ZERO; MAX_NEE_LOBES];
+            for (fl, &lobe) in f.iter_mut().zip(lobes) {
+                *fl = bsdf.eval_lobe(lobe, wo, wi);
+            }
+            if f.iter().any(|&fl| fl != Vec3::ZERO) {
                 stats.shadow_rays += 1;
                 let origin = offset_origin(hit.p, hit.ng, ls.wi);
                 let reach = if ls.dist.is_finite() {
-                    (origin - hit.p).length().mul_add(-1.0, ls.dist) * (1.0 - 1e-4)
+                    (ls.dist - (origin - hit.p).length()) * (1.0 - 1e-4)
                 } else {
                     f32::INFINITY
                 };
@@ -150,8 +155,7 @@ pub fn trace_sample<S: PathSink>(
                         power_heuristic(ls.pdf, bsdf.pdf(wo, wi))
                     };
                     let scale = beta * ls.radiance * (w / ls.pdf);
-                    for &lobe in bsdf.nee_lobes() {
-                        let fl = bsdf.eval_lobe(lobe, wo, wi);
+                    for (&lobe, &fl) in lobes.iter().zip(&f) {
                         if fl != Vec3::ZERO {
                             let p = sink.extend(
                                 &prefix,

@@ -4,10 +4,10 @@ use std::f32::consts::PI;
 
 use glam::{Mat4, Vec3};
 
-use crate::event::{Alphabet, Event, EventType, LightId, MaterialId, ObjectId};
-use crate::trace::bsdf::{Bsdf, Lobe};
+use crate::event::{Alphabet, Event, LightId, MaterialId, ObjectId};
+use crate::trace::bsdf::{Bsdf, Diffuse, Lobe};
 use crate::trace::geometry::{Geometry, Hit};
-use crate::trace::scene::{BsdfKind, EmitterKind, FovAxis, SceneDesc, SceneError};
+use crate::trace::scene::{EmitterKind, FovAxis, SceneDesc, SceneError};
 
 /// Mitsuba's perspective camera (pinhole) with its film.
 #[derive(Debug, Clone)]
@@ -161,25 +161,9 @@ impl World {
             bsdfs.push(b);
         }
         let default_bsdf = bsdfs.len();
-        bsdfs.push(
-            Bsdf::from_desc(
-                0,
-                &[crate::trace::scene::BsdfDesc {
-                    id: None,
-                    label: "default".into(),
-                    kind: BsdfKind::Diffuse {
-                        reflectance: Vec3::splat(0.5),
-                    },
-                    at: desc.sensor.at.clone(),
-                }],
-            )
-            .map_err(|e| SceneError {
-                file: desc.source.clone(),
-                line: 0,
-                column: 0,
-                message: e.to_string(),
-            })?,
-        );
+        bsdfs.push(Bsdf::Diffuse(Diffuse {
+            reflectance: Vec3::splat(0.5),
+        }));
 
         let mut alphabet = Alphabet::new();
         let mut shape_bsdf = Vec::new();
@@ -424,9 +408,4 @@ pub fn power_heuristic(a: f32, b: f32) -> f32 {
     } else {
         0.0
     }
-}
-
-/// Whether `e` is the environment terminator (never light-selected).
-pub fn is_background(e: &Event) -> bool {
-    e.ty == EventType::Background
 }
