@@ -62,6 +62,10 @@ fn render_writes_log_beauty_and_reference_layers() {
     assert_eq!(j["width"], 20);
     assert_eq!(j["height"], 10);
     assert_eq!(j["samples"], 20 * 10 * 4);
+    assert_eq!(j["spp"], 4);
+    assert_eq!(j["sample_range"], serde_json::json!([0, 4]));
+    // Not given on the command line: the scene's own max_depth (cbox.xml: 8).
+    assert_eq!(j["max_depth"], 8);
     assert!(j["samples_per_second"].as_f64().unwrap() > 0.0);
     assert!(j["render_seconds"].as_f64().unwrap() > 0.0);
     assert_eq!(j["reference_layers"], serde_json::json!(["direct", "gi"]));

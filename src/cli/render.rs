@@ -219,6 +219,10 @@ fn scene_hash(path: &Path) -> String {
 pub struct Rendered {
     pub out: RenderOutput,
     pub reference_names: Vec<String>,
+    /// The settings rendered with (scene file overridden by the command line).
+    pub spp: u32,
+    pub sample_range: (u32, u32),
+    pub max_depth: i32,
 }
 
 /// Loads, renders, and writes the beauty EXR; prints nothing but warnings and the bar.
@@ -400,6 +404,9 @@ pub fn render_scene(a: &RenderArgs) -> Result<Rendered, Failure> {
     Ok(Rendered {
         out,
         reference_names: specs.into_iter().map(|s| s.name).collect(),
+        spp,
+        sample_range: range,
+        max_depth: desc.integrator.max_depth,
     })
 }
 
@@ -413,14 +420,9 @@ pub fn run_render(a: RenderArgs) -> Result<(), Failure> {
             scene: a.scene.clone(),
             width: o.width,
             height: o.height,
-            spp: a
-                .spp
-                .unwrap_or(0)
-                .max(o.samples.div_ceil(u64::from(o.width * o.height)) as u32),
-            sample_range: a
-                .samples
-                .unwrap_or((0, (o.samples / u64::from(o.width * o.height)) as u32)),
-            max_depth: a.max_depth.unwrap_or(0),
+            spp: r.spp,
+            sample_range: r.sample_range,
+            max_depth: r.max_depth,
             seed: a.seed,
             threads: if a.threads == 0 {
                 rayon::current_num_threads()
