@@ -118,63 +118,6 @@ fn every_fixture_loads_and_the_tracer_accepts_its_bsdfs() {
 }
 
 #[test]
-fn cbox_fixture() {
-    let s = load("cbox.xml");
-    let ids: Vec<&str> = s.shapes.iter().map(|sh| sh.label.as_str()).collect();
-    assert_eq!(
-        ids,
-        [
-            "light",
-            "floor",
-            "ceiling",
-            "back",
-            "green-wall",
-            "red-wall",
-            "small-box",
-            "large-box"
-        ]
-    );
-    for sh in &s.shapes {
-        assert_eq!(sh.label, sh.id.clone().unwrap());
-        assert!(!sh.flip_normals);
-        let expected = if sh.label.ends_with("-box") {
-            ShapeKind::Cube
-        } else {
-            ShapeKind::Rectangle
-        };
-        assert_eq!(sh.kind, expected, "{}", sh.label);
-    }
-    assert_eq!(shape_bsdf(&s, "green-wall").0, "green");
-    assert_eq!(shape_bsdf(&s, "red-wall").0, "red");
-    assert_eq!(shape_bsdf(&s, "small-box").0, "white");
-    let labels: Vec<&str> = s.bsdfs.iter().map(|b| b.label.as_str()).collect();
-    assert_eq!(labels, ["white", "green", "red"]);
-    assert!(
-        s.bsdfs
-            .iter()
-            .all(|b| matches!(b.kind, BsdfKind::Diffuse { .. }))
-    );
-    assert!(s.emitters.is_empty());
-    let lit: Vec<&ShapeDesc> = s.shapes.iter().filter(|sh| sh.emitter.is_some()).collect();
-    assert_eq!(lit.len(), 1);
-    let e = lit[0].emitter.as_ref().unwrap();
-    assert_eq!(lit[0].label, "light");
-    assert_eq!(
-        e.label, "light",
-        "an anonymous area emitter takes its shape's label"
-    );
-    assert_eq!(
-        e.kind,
-        EmitterKind::Area {
-            radiance: Vec3::new(18.387, 13.9873, 6.75357)
-        }
-    );
-    assert_eq!(s.integrator.max_depth, 8);
-    assert_eq!((s.sensor.film.width, s.sensor.film.height), (256, 256));
-    assert_eq!(s.sensor.sample_count, 64);
-}
-
-#[test]
 fn furnace_fixture() {
     let s = load("furnace.xml");
     assert_eq!(s.shapes.len(), 1);

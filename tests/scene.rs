@@ -89,6 +89,12 @@ fn cbox_counts_ids_and_labels() {
     for sh in &s.shapes {
         assert_eq!(Some(sh.label.as_str()), sh.id.as_deref());
         assert!(!sh.flip_normals);
+        let expected = if sh.label.ends_with("-box") {
+            ShapeKind::Cube
+        } else {
+            ShapeKind::Rectangle
+        };
+        assert_eq!(sh.kind, expected, "{}", sh.label);
     }
     let labels: Vec<&str> = s.bsdfs.iter().map(|b| b.label.as_str()).collect();
     assert_eq!(labels, ["white", "green", "red"]);
