@@ -108,6 +108,8 @@ Exit status: 0 intact, 1 damaged or unreadable, 2 malformed command line."
     Verify(VerifyArgs),
     #[command(about = "Evaluate expressions from logs into multi-layer EXR images")]
     Eval(cli::eval::EvalArgs),
+    #[command(about = "Build a log's path-space index (LOG.pidx), which makes eval faster")]
+    Index(cli::index::IndexArgs),
     #[command(
         about = "Show which event strings a pixel's (or region's) light came from, and why an expression took them or not"
     )]
@@ -270,6 +272,7 @@ fn main() -> ExitCode {
         Command::Info(a) => run_info(a),
         Command::Verify(a) => run_verify(a),
         Command::Eval(a) => cli::eval::run_eval(a),
+        Command::Index(a) => cli::index::run_index(a),
         Command::Explain(a) => cli::eval::run_explain(a),
         Command::Strings(a) => cli::eval::run_strings(a),
         #[cfg(feature = "trace")]
@@ -659,6 +662,7 @@ fn error_kind_name(k: &LogErrorKind) -> &'static str {
         LogErrorKind::PixelOutOfRange { .. } => "pixel_out_of_range",
         LogErrorKind::Header(_) => "header",
         LogErrorKind::Decompress(_) => "decompress",
+        LogErrorKind::StaleIndex(_) => "stale_index",
         LogErrorKind::Usage(_) => "usage",
     }
 }

@@ -1,14 +1,18 @@
 //! Post-hoc == in-render: every preset and a set of label, boolean and light-select
 //! expressions, evaluated from the log by `eval`, equal the tracer's in-render reference
-//! accumulation of the same render within 1e-6 relative per pixel (f32 log).
+//! accumulation of the same render within 1e-6 relative per pixel (f32 log) — evaluated
+//! from the log alone and from its path-space index.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
-use pathlog::eval::{EvalOptions, compile_for, evaluate};
+use pathlog::eval::{
+    EvalOptions, Evaluation, NodeMatches, compile_for, evaluate, evaluate_indexed,
+};
+use pathlog::log::index::{DEFAULT_DEPTH, IndexReader, build_index, sidecar_path};
 use pathlog::log::{LogReader, RenderInfo, WriterOptions};
 use pathlog::lpe::{Dialect, LpeSpec, presets};
-use pathlog::trace::render::{RenderOptions, compile_reference, render};
+use pathlog::trace::render::{RenderOptions, RenderOutput, compile_reference, render};
 use pathlog::trace::scene::load_scene;
 use pathlog::trace::world::World;
 
@@ -113,6 +117,40 @@ fn check_scene(
     let reader = LogReader::open(&log).unwrap();
     let prepared = compile_for(&specs, reader.alphabet(), "log").unwrap();
     let ev = evaluate(&reader, &prepared.set, &EvalOptions::default()).unwrap();
+    check_against_render(scene, "log", &specs, &ev, &out);
+    // From the path-space index, at a shallow and the default depth: the same oracle.
+    let matches = NodeMatches::build(&prepared.set, reader.trie());
+    for depth in [1, DEFAULT_DEPTH] {
+        let ix_path = sidecar_path(&log);
+        build_index(&reader, depth, &ix_path, &|_| {}).unwrap();
+        let ix = IndexReader::open(&ix_path, &reader).unwrap();
+        let evi = evaluate_indexed(
+            &reader,
+            &ix,
+            &prepared.set,
+            &matches,
+            &EvalOptions::default(),
+        )
+        .unwrap();
+        let u = evi.index.as_ref().unwrap();
+        assert!(
+            u.pixels_from_index > 0,
+            "{scene}: depth {depth}: index unused"
+        );
+        check_against_render(scene, &format!("index depth {depth}"), &specs, &evi, &out);
+        for (a, b) in ev.layers.iter().zip(&evi.layers) {
+            assert_eq!(a.stats.entries, b.stats.entries, "{scene}: {}", a.name);
+        }
+    }
+}
+
+fn check_against_render(
+    scene: &str,
+    how: &str,
+    specs: &[LpeSpec],
+    ev: &Evaluation,
+    out: &RenderOutput,
+) {
     assert_eq!(ev.layers.len(), specs.len());
     let mut nonzero_layers = 0;
     for (k, spec) in specs.iter().enumerate() {
@@ -125,7 +163,7 @@ fn check_scene(
                 let tol = 1e-6 * a.abs().max(b.abs()) + 1e-30;
                 assert!(
                     (a - b).abs() <= tol,
-                    "{scene}, {} ({:?}): pixel {i} channel {c}: eval {a}, in-render {b}",
+                    "{scene} ({how}), {} ({:?}): pixel {i} channel {c}: eval {a}, in-render {b}",
                     spec.name,
                     spec.lights
                 );

@@ -159,11 +159,26 @@ pub struct EvalArgs {
     /// Worker threads (default: one per core).
     #[arg(long, value_name = "N")]
     jobs: Option<usize>,
+    /// Use the log's path-space index (`LOG.pidx`, made by `pathlog index`): `auto` uses it
+    /// when present and valid (a stale or damaged one is warned about and ignored), `off`
+    /// never, `require` fails without a valid one. Results are the same either way.
+    #[arg(long, value_enum, default_value = "auto", value_name = "MODE")]
+    index: IndexMode,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
     #[command(flatten)]
     log: LogOpts,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum IndexMode {
+    /// Use `LOG.pidx` if it is there and was built for this log.
+    Auto,
+    /// Evaluate from the log alone.
+    Off,
+    /// Fail unless a valid index is there.
+    Require,
 }
 
 /// One expression for explain and strings.
@@ -379,8 +394,15 @@ struct LogJson<'a> {
     salvaged: bool,
     #[serde(skip_serializing_if = "Option::is_none")]
     missing_pixels: Option<MissingPixels>,
+    /// The path-space index used (null: evaluated from the log alone).
+    index: Option<pathlog::eval::IndexUse>,
     warnings: Vec<String>,
     seconds: f64,
+    /// Of `seconds`: opening the log (and its index) and compiling, the evaluation itself,
+    /// and writing the EXR.
+    open_seconds: f64,
+    eval_seconds: f64,
+    write_seconds: f64,
 }
 
 #[derive(Serialize)]
@@ -395,7 +417,12 @@ struct LogOutcome {
     out: PathBuf,
     eval: Evaluation,
     warnings: Vec<Warning>,
+    /// Notes on the index (a stale one ignored, …).
+    notes: Vec<String>,
     seconds: f64,
+    open_seconds: f64,
+    eval_seconds: f64,
+    write_seconds: f64,
 }
 
 pub fn run_eval(a: EvalArgs) -> Result<(), Failure> {
@@ -544,7 +571,42 @@ fn eval_one(
         normalise: a.log.normalise(),
         beauty_image: a.beauty,
     };
-    let ev = eval::evaluate(&reader, &prepared.set, &eval_opts).map_err(|e| e.to_string())?;
+    let mut notes = Vec::new();
+    let sidecar = pathlog::log::index::sidecar_path(log);
+    let index = match a.index {
+        IndexMode::Off => None,
+        _ if reader.is_salvaged() => {
+            if a.index == IndexMode::Require {
+                return Err(format!(
+                    "{log_name}: the log was salvaged; its index (if any) cannot be used"
+                ));
+            }
+            None
+        }
+        IndexMode::Auto if !sidecar.exists() => None,
+        mode => match pathlog::log::index::IndexReader::open(&sidecar, &reader) {
+            Ok(ix) => Some(ix),
+            Err(e) if mode == IndexMode::Require => {
+                return Err(format!("{e} (--index require)"));
+            }
+            Err(e) => {
+                notes.push(format!("{e}; evaluated from the log alone"));
+                None
+            }
+        },
+    };
+    let open_seconds = t0.elapsed().as_secs_f64();
+    let t_eval = Instant::now();
+    let ev = match &index {
+        Some(ix) => {
+            let matches = NodeMatches::build(&prepared.set, reader.trie());
+            eval::evaluate_indexed(&reader, ix, &prepared.set, &matches, &eval_opts)
+        }
+        None => eval::evaluate(&reader, &prepared.set, &eval_opts),
+    }
+    .map_err(|e| e.to_string())?;
+    let eval_seconds = t_eval.elapsed().as_secs_f64();
+    let t_write = Instant::now();
 
     let mut layers: Vec<Layer<'_>> = ev
         .layers
@@ -618,7 +680,11 @@ fn eval_one(
         out: out.to_path_buf(),
         eval: ev,
         warnings: prepared.warnings,
+        notes,
         seconds: t0.elapsed().as_secs_f64(),
+        open_seconds,
+        eval_seconds,
+        write_seconds: t_write.elapsed().as_secs_f64(),
     })
 }
 
@@ -632,6 +698,9 @@ fn report_text(log: &Path, r: &Result<LogOutcome, String>, items: &[NamedExpr], 
     };
     for w in &o.warnings {
         eprintln!("warning: {}: {w}", log.display());
+    }
+    for n in &o.notes {
+        eprintln!("warning: {n}");
     }
     let ev = &o.eval;
     let mut out = std::io::stdout().lock();
@@ -647,6 +716,17 @@ fn report_text(log: &Path, r: &Result<LogOutcome, String>, items: &[NamedExpr], 
         log.display(),
         o.seconds
     );
+    if let Some(ix) = &ev.index {
+        let _ = writeln!(
+            out,
+            "  index {} (depth {}): {} of {} pixels from its sums, {} from the log",
+            ix.path,
+            ix.depth,
+            ix.pixels_from_index,
+            ix.pixels_from_index + ix.pixels_from_log,
+            ix.pixels_from_log
+        );
+    }
     let w = ev
         .layers
         .iter()
@@ -736,8 +816,12 @@ fn log_json<'a>(
             pixels_without_samples: 0,
             salvaged: false,
             missing_pixels: None,
+            index: None,
             warnings: Vec::new(),
             seconds: 0.0,
+            open_seconds: 0.0,
+            eval_seconds: 0.0,
+            write_seconds: 0.0,
         },
         Ok(o) => {
             let ev = &o.eval;
@@ -768,8 +852,17 @@ fn log_json<'a>(
                 pixels_without_samples: ev.pixels_without_samples,
                 salvaged: ev.salvaged,
                 missing_pixels: (ev.salvaged || ev.missing.count > 0).then(|| ev.missing.clone()),
-                warnings: o.warnings.iter().map(|w| w.to_string()).collect(),
+                index: ev.index.clone(),
+                warnings: o
+                    .warnings
+                    .iter()
+                    .map(|w| w.to_string())
+                    .chain(o.notes.iter().cloned())
+                    .collect(),
                 seconds: o.seconds,
+                open_seconds: o.open_seconds,
+                eval_seconds: o.eval_seconds,
+                write_seconds: o.write_seconds,
             }
         }
     }

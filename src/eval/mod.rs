@@ -37,6 +37,7 @@
 //! log's distinct strings with their energy.
 
 pub mod explain;
+mod indexed;
 pub mod spec;
 pub mod strings;
 
@@ -48,6 +49,7 @@ use crate::log::{LogError, LogReader, NodeId, PathTrie};
 use crate::lpe::{CompileError, CompileOptions, LpeSet, LpeSpec};
 
 pub use explain::{AreaExplanation, ExplainedString, PixelRect, explain_area};
+pub use indexed::evaluate_indexed;
 pub use spec::{
     ExprList, ExprSource, LpeFile, LpeFileEntry, NamedExpr, SpecError, validate_layer_name,
 };
@@ -206,6 +208,13 @@ impl NodeMatches {
             }
             stack.push((i as u32, c));
         }
+        NodeMatches::from_bits(exprs, words, bits)
+    }
+
+    /// A table from rows of `words` bit words each (one row per node, or per key of an
+    /// index), grouped into classes.
+    fn from_bits(exprs: usize, words: usize, bits: Vec<u64>) -> NodeMatches {
+        let n = bits.len() / words.max(1);
         let (class, class_bits, use_classes) = classes(&bits, words, n);
         NodeMatches {
             exprs,
@@ -378,6 +387,8 @@ pub struct Evaluation {
     pub missing: MissingPixels,
     /// Whether the reader came from salvage.
     pub salvaged: bool,
+    /// The path-space index used, if any ([`evaluate_indexed`]).
+    pub index: Option<IndexUse>,
 }
 
 /// A compiled set plus its warnings, for one log.
@@ -415,6 +426,9 @@ struct BlockStats {
     all_entries: u64,
     all_nonfinite: u64,
     no_samples: u64,
+    /// Pixels evaluated from the log's entries, and from an index's sums.
+    pixels_from_log: u64,
+    pixels_from_index: u64,
 }
 
 impl BlockStats {
@@ -441,6 +455,8 @@ impl BlockStats {
         self.all_entries += o.all_entries;
         self.all_nonfinite += o.all_nonfinite;
         self.no_samples += o.no_samples;
+        self.pixels_from_log += o.pixels_from_log;
+        self.pixels_from_index += o.pixels_from_index;
     }
 }
 
@@ -484,6 +500,45 @@ pub fn evaluate_with(
             detail: "the node match table was built for another trie or set".into(),
         });
     }
+    let flat = |b: usize, slices: &mut [&mut [[f32; 3]]]| -> Result<BlockStats, LogError> {
+        let view = reader.block(b)?;
+        let first = reader.blocks()[b].first_pixel;
+        Ok(eval_block(&view, matches, first, slices, opts.normalise))
+    };
+    run_pass(reader, set, matches, opts, &flat, None)
+}
+
+/// How an evaluation used a path-space index.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct IndexUse {
+    /// The index file.
+    pub path: String,
+    /// Its prefix depth.
+    pub depth: u32,
+    /// Its keys, and those where some expression is not decided (their pixels come from
+    /// the log).
+    pub keys: u64,
+    pub undecided_keys: u64,
+    /// Pixels evaluated from the index's sums, and from the log's entries.
+    pub pixels_from_index: u64,
+    pub pixels_from_log: u64,
+}
+
+/// The per-block work of an evaluation: fills the block's image slices, returns its figures.
+type BlockFn<'a> =
+    dyn Fn(usize, &mut [&mut [[f32; 3]]]) -> Result<BlockStats, LogError> + Sync + 'a;
+
+/// Allocates the images, runs `block_fn` over every block in parallel and gathers the
+/// figures. `matches` is the trie's node table (for the distinct paths matched).
+fn run_pass(
+    reader: &LogReader,
+    set: &LpeSet,
+    matches: &NodeMatches,
+    opts: &EvalOptions,
+    block_fn: &BlockFn<'_>,
+    index: Option<IndexUse>,
+) -> Result<Evaluation, EvalError> {
+    let log = log_name(reader);
     let info = &reader.header().info;
     let (width, height) = (info.width, info.height);
     let npix = reader.image_pixels() as usize;
@@ -536,17 +591,7 @@ pub fn evaluate_with(
 
     let results: Vec<Result<BlockStats, LogError>> = work
         .into_par_iter()
-        .map(|(b, mut slices)| {
-            let view = reader.block(b)?;
-            let first = blocks[b].first_pixel;
-            Ok(eval_block(
-                &view,
-                matches,
-                first,
-                &mut slices,
-                opts.normalise,
-            ))
-        })
+        .map(|(b, mut slices)| block_fn(b, &mut slices))
         .collect();
     let mut total = BlockStats::new(k);
     for r in results {
@@ -598,6 +643,11 @@ pub fn evaluate_with(
         pixels_without_samples: total.no_samples,
         missing: missing_pixels(reader),
         salvaged: reader.is_salvaged(),
+        index: index.map(|u| IndexUse {
+            pixels_from_index: total.pixels_from_index,
+            pixels_from_log: total.pixels_from_log,
+            ..u
+        }),
     })
 }
 
@@ -798,7 +848,7 @@ fn direct_pixel<const K: usize, N: Copy + Into<u32>>(
     any & ((1u64 << K) - 1)
 }
 
-/// Per-thread scratch of [`run_block`].
+/// Per-thread scratch of [`PixelPass`].
 struct Scratch {
     /// Per expression: RGB sum and entry count of the current pixel.
     acc: Vec<[f64; 4]>,
@@ -832,58 +882,110 @@ fn spread(sc: &mut Scratch, m: &NodeMatches, cl: usize, beauty: &mut [f64; 4]) {
     for_bits(row, |e| add_sum(&mut sc.acc[e], &s));
 }
 
-fn run_block<N: Copy + Into<u32>>(
-    nodes: &[N],
-    colours: &[[f32; 3]],
-    view: &crate::log::block::BlockView<'_>,
-    m: &NodeMatches,
+/// The image slices of one block: one per expression, then the beauty's (empty when not
+/// kept), each starting at the block's first pixel.
+struct BlockOut<'s, 'i> {
+    slices: &'s mut [&'i mut [[f32; 3]]],
     first: u32,
-    slices: &mut [&mut [[f32; 3]]],
+    /// Pixels in the block's range (every non-empty slice has this length).
+    span_len: usize,
     normalise: Normalise,
-) -> BlockStats {
-    let k = m.exprs;
-    let words = m.words;
-    let mut st = BlockStats::new(k);
-    let Some((beauty_slice, layer_slices)) = slices.split_last_mut() else {
-        return st;
-    };
-    // Pixels in the block's range (every non-empty slice has this length).
-    let span_len = view
-        .header
-        .last_pixel
-        .saturating_sub(view.header.first_pixel) as usize
-        + 1;
-    let mut sc = Scratch {
-        acc: vec![[0.0; 4]; k],
-        emask: vec![0; words],
-        sums: vec![[0.0; 4]; m.class_count() * BANKS],
-        seen: vec![false; m.class_count()],
-    };
-    let small_classes = m.class_count() <= 64;
-    // Expressions accumulated directly in registers (0: use classes or bits).
-    let direct = if m.inner_loop() == InnerLoop::Direct {
-        k
-    } else {
-        0
-    };
-    let (mut last_samples, mut last_scale) = (1u32, 1.0f64);
-    for span in &view.pixels {
-        let start = span.start as usize;
-        let end = start + span.len as usize;
-        let (Some(ns), Some(cs)) = (nodes.get(start..end), colours.get(start..end)) else {
-            continue;
-        };
-        let Some(local) = (span.pixel.0).checked_sub(first).map(|p| p as usize) else {
-            continue;
-        };
-        if local >= span_len {
-            continue;
+    last_samples: u32,
+    last_scale: f64,
+}
+
+impl<'s, 'i> BlockOut<'s, 'i> {
+    fn new(
+        slices: &'s mut [&'i mut [[f32; 3]]],
+        header: &crate::log::format::BlockHeader,
+        first: u32,
+        normalise: Normalise,
+    ) -> Self {
+        BlockOut {
+            slices,
+            first,
+            span_len: header.last_pixel.saturating_sub(header.first_pixel) as usize + 1,
+            normalise,
+            last_samples: 1,
+            last_scale: 1.0,
         }
+    }
+
+    /// The slice position of `pixel`, if it is inside the block.
+    fn local(&self, pixel: u32) -> Option<usize> {
+        pixel
+            .checked_sub(self.first)
+            .map(|p| p as usize)
+            .filter(|&p| p < self.span_len)
+    }
+
+    /// The factor of a pixel with `samples` samples and `has_entries` entries.
+    fn scale(&mut self, samples: u32, has_entries: bool, st: &mut BlockStats) -> f64 {
+        match self.normalise {
+            Normalise::Sum => 1.0,
+            Normalise::MeanPerSample if samples > 0 => {
+                // Pixels mostly share one sample count: divide once per change.
+                if samples != self.last_samples {
+                    self.last_samples = samples;
+                    self.last_scale = 1.0 / f64::from(samples);
+                }
+                self.last_scale
+            }
+            Normalise::MeanPerSample => {
+                if has_entries {
+                    st.no_samples += 1;
+                }
+                1.0
+            }
+        }
+    }
+}
+
+/// Accumulates pixels for one match table (nodes of the trie, or keys of an index):
+/// scratch sums sized for it and the inner loop it allows.
+struct PixelPass<'m> {
+    m: &'m NodeMatches,
+    sc: Scratch,
+    small_classes: bool,
+    /// Expressions accumulated directly in registers (0: use classes or bits).
+    direct: usize,
+}
+
+impl<'m> PixelPass<'m> {
+    fn new(m: &'m NodeMatches) -> Self {
+        PixelPass {
+            m,
+            sc: Scratch {
+                acc: vec![[0.0; 4]; m.exprs],
+                emask: vec![0; m.words],
+                sums: vec![[0.0; 4]; m.class_count() * BANKS],
+                seen: vec![false; m.class_count()],
+            },
+            small_classes: m.class_count() <= 64,
+            direct: if m.inner_loop() == InnerLoop::Direct {
+                m.exprs
+            } else {
+                0
+            },
+        }
+    }
+
+    /// Adds one pixel's entries (ids `ns` into the table, colours `cs`) to the expressions'
+    /// accumulators and returns the beauty sum (RGB, count). Non-finite entries are skipped
+    /// and counted in `st`; `st.all_entries` counts every entry.
+    fn accumulate<N: Copy + Into<u32>>(
+        &mut self,
+        ns: &[N],
+        cs: &[[f32; 3]],
+        st: &mut BlockStats,
+    ) -> [f64; 4] {
+        let m = self.m;
+        let sc = &mut self.sc;
         st.all_entries += ns.len() as u64;
         let mut beauty = [0.0f64; 4];
-        if direct > 0 {
+        if self.direct > 0 {
             // At most 4 expressions: accumulate in registers, each entry masked by its bits.
-            let row = match direct {
+            let row = match self.direct {
                 1 => direct_pixel::<1, N>(ns, cs, &m.bits, &mut beauty, &mut sc.acc),
                 2 => direct_pixel::<2, N>(ns, cs, &m.bits, &mut beauty, &mut sc.acc),
                 3 => direct_pixel::<3, N>(ns, cs, &m.bits, &mut beauty, &mut sc.acc),
@@ -892,14 +994,14 @@ fn run_block<N: Copy + Into<u32>>(
             if let Some(e) = sc.emask.first_mut() {
                 *e = row;
             }
-        } else if m.use_classes && small_classes {
+        } else if m.use_classes && self.small_classes {
             // Branch-free per entry: one 4-wide add into the entry's class (bank i % 4);
             // the classes present are a bit mask in a register.
             let mut touched = accumulate_small(ns, cs, &m.class, &mut sc.sums);
             while touched != 0 {
                 let cl = touched.trailing_zeros() as usize;
                 touched &= touched - 1;
-                spread(&mut sc, m, cl, &mut beauty);
+                spread(sc, m, cl, &mut beauty);
             }
         } else if m.use_classes {
             // As above, with a flag per class; a second pass over the (cached) entries
@@ -909,7 +1011,7 @@ fn run_block<N: Copy + Into<u32>>(
                 let cl = m.class.get((*n).into() as usize).copied().unwrap_or(0) as usize;
                 if sc.seen.get(cl).copied().unwrap_or(false) {
                     sc.seen[cl] = false;
-                    spread(&mut sc, m, cl, &mut beauty);
+                    spread(sc, m, cl, &mut beauty);
                 }
             }
         } else {
@@ -934,6 +1036,9 @@ fn run_block<N: Copy + Into<u32>>(
                     st.all_nonfinite += 1;
                 }
                 let row = m.row((*n).into() as usize);
+                for (e, r) in sc.emask.iter_mut().zip(row) {
+                    *e |= r;
+                }
                 for_bits(row, |e| {
                     if finite {
                         add4(&mut sc.acc[e], c);
@@ -943,22 +1048,23 @@ fn run_block<N: Copy + Into<u32>>(
                 });
             }
         }
-        let scale = match normalise {
-            Normalise::Sum => 1.0,
-            Normalise::MeanPerSample if span.samples > 0 => {
-                // Pixels mostly share one sample count: divide once per change.
-                if span.samples != last_samples {
-                    last_samples = span.samples;
-                    last_scale = 1.0 / f64::from(span.samples);
-                }
-                last_scale
-            }
-            Normalise::MeanPerSample => {
-                if !ns.is_empty() {
-                    st.no_samples += 1;
-                }
-                1.0
-            }
+        beauty
+    }
+
+    /// Writes the accumulated pixel at `local` (scaled by `scale`) into the beauty slice and
+    /// the slices of the expressions it touched, adds its energy to `st` (and its entry
+    /// counts, when `count_entries`), and clears the accumulators.
+    fn put(
+        &mut self,
+        out: &mut BlockOut<'_, '_>,
+        local: usize,
+        beauty: [f64; 4],
+        scale: f64,
+        st: &mut BlockStats,
+        count_entries: bool,
+    ) {
+        let Some((beauty_slice, layer_slices)) = out.slices.split_last_mut() else {
+            return;
         };
         let put = |a: &[f64; 4]| -> ([f32; 3], f64) {
             let v = [a[0] * scale, a[1] * scale, a[2] * scale];
@@ -972,7 +1078,8 @@ fn run_block<N: Copy + Into<u32>>(
             st.beauty_energy += l;
         }
         // Only touched expressions are written (the images start at zero).
-        for w in 0..words {
+        let sc = &mut self.sc;
+        for w in 0..sc.emask.len() {
             let mut t = std::mem::take(&mut sc.emask[w]);
             while t != 0 {
                 let e = w * 64 + t.trailing_zeros() as usize;
@@ -984,10 +1091,43 @@ fn run_block<N: Copy + Into<u32>>(
                         *px = v;
                     }
                     st.energy[e] += l;
-                    st.entries[e] += a[3] as u64;
+                    if count_entries {
+                        st.entries[e] += a[3] as u64;
+                    }
                 }
             }
         }
     }
+}
+
+fn run_block<N: Copy + Into<u32>>(
+    nodes: &[N],
+    colours: &[[f32; 3]],
+    view: &crate::log::block::BlockView<'_>,
+    m: &NodeMatches,
+    first: u32,
+    slices: &mut [&mut [[f32; 3]]],
+    normalise: Normalise,
+) -> BlockStats {
+    let mut st = BlockStats::new(m.exprs);
+    if slices.is_empty() {
+        return st;
+    }
+    let mut out = BlockOut::new(slices, &view.header, first, normalise);
+    let mut pass = PixelPass::new(m);
+    for span in &view.pixels {
+        let start = span.start as usize;
+        let end = start + span.len as usize;
+        let (Some(ns), Some(cs)) = (nodes.get(start..end), colours.get(start..end)) else {
+            continue;
+        };
+        let Some(local) = out.local(span.pixel.0) else {
+            continue;
+        };
+        let beauty = pass.accumulate(ns, cs, &mut st);
+        let scale = out.scale(span.samples, !ns.is_empty(), &mut st);
+        pass.put(&mut out, local, beauty, scale, &mut st, true);
+    }
+    st.pixels_from_log += view.pixels.len() as u64;
     st
 }

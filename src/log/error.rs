@@ -25,6 +25,8 @@ pub enum LogErrorKind {
     Header(String),
     /// Decompression failed.
     Decompress(String),
+    /// A path-space index that was built for another log (or another version of it).
+    StaleIndex(String),
     /// A writer was used wrongly (e.g. an event with a label id outside the tables).
     Usage(String),
 }
@@ -104,6 +106,7 @@ impl fmt::Display for LogErrorKind {
             }
             LogErrorKind::Header(m) => write!(f, "bad header: {m}"),
             LogErrorKind::Decompress(m) => write!(f, "decompression failed: {m}"),
+            LogErrorKind::StaleIndex(m) => write!(f, "stale index: {m}"),
             LogErrorKind::Usage(m) => write!(f, "{m}"),
         }
     }

@@ -17,6 +17,7 @@
 pub mod block;
 pub mod error;
 pub mod format;
+pub mod index;
 pub mod reader;
 pub mod trie;
 pub mod writer;

@@ -133,7 +133,7 @@ fn path_string(path: &Path) -> String {
     path.display().to_string()
 }
 
-fn map_file(path: &Path) -> Result<Mmap, LogError> {
+pub(crate) fn map_file(path: &Path) -> Result<Mmap, LogError> {
     let file = File::open(path).map_err(|e| LogError::io(&e, 0))?;
     let meta = file.metadata().map_err(|e| LogError::io(&e, 0))?;
     if !meta.is_file() {
@@ -176,7 +176,7 @@ fn check_preamble(b: &[u8]) -> Result<(), LogError> {
 /// 16 KiB). bincode's limit counts decoded sizes, not encoded bytes (a one-byte varint `u64`
 /// or length claims 8), so a valid encoding claims up to 8 × its length; beyond that, a
 /// forged string or sequence length cannot claim more than the limit.
-fn decode_limited<T: DeserializeOwned>(
+pub(crate) fn decode_limited<T: DeserializeOwned>(
     bytes: &[u8],
 ) -> Result<(T, usize), bincode::error::DecodeError> {
     fn dec<T: DeserializeOwned, const L: usize>(
@@ -307,7 +307,7 @@ fn check_header_lengths(b: &[u8]) -> Result<(), String> {
 /// Reads the section whose frame is at `offset` and whose bytes must end by `end`: checks the
 /// frame, the alignment, the length against the file, the CRC, and decompresses (bounded).
 /// Returns the raw bytes and the end offset of the stored bytes.
-fn read_section<'a>(
+pub(crate) fn read_section<'a>(
     b: &'a [u8],
     offset: u64,
     end: u64,
@@ -498,7 +498,7 @@ fn read_front(
 }
 
 /// Decodes the index section's bytes.
-fn decode_index(bytes: &[u8], offset: u64) -> Result<Vec<BlockIndexEntry>, LogError> {
+pub(crate) fn decode_index(bytes: &[u8], offset: u64) -> Result<Vec<BlockIndexEntry>, LogError> {
     let bad = |m: String| LogError::inconsistent(m, offset);
     // The length prefix first: every entry takes at least 6 bytes, so a forged count is
     // rejected before anything is sized from it.

@@ -320,10 +320,10 @@ fn check_event(e: &Event, a: &Alphabet) -> Result<(), String> {
 }
 
 /// A buffered output that knows its position and pads to [`ALIGN`].
-struct Out<'p> {
-    w: BufWriter<File>,
-    pos: u64,
-    path: &'p Path,
+pub(crate) struct Out<'p> {
+    pub(crate) w: BufWriter<File>,
+    pub(crate) pos: u64,
+    pub(crate) path: &'p Path,
 }
 
 impl Out<'_> {
@@ -331,19 +331,19 @@ impl Out<'_> {
         LogError::io(e, self.pos).with_path(self.path.display().to_string())
     }
 
-    fn write(&mut self, bytes: &[u8]) -> Result<(), LogError> {
+    pub(crate) fn write(&mut self, bytes: &[u8]) -> Result<(), LogError> {
         self.w.write_all(bytes).map_err(|e| self.err(&e))?;
         self.pos += bytes.len() as u64;
         Ok(())
     }
 
-    fn pad(&mut self) -> Result<(), LogError> {
+    pub(crate) fn pad(&mut self) -> Result<(), LogError> {
         let n = (align_up(self.pos) - self.pos) as usize;
         self.write(&[0u8; ALIGN as usize][..n])
     }
 
     /// Writes a section frame and its stored bytes, padded; returns the frame's offset.
-    fn section(
+    pub(crate) fn section(
         &mut self,
         kind: [u8; 4],
         codec: u8,

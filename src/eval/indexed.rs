@@ -1,0 +1,304 @@
+//! Evaluation from a path-space index ([`crate::log::index`]).
+//!
+//! Every node of the trie has a key; a key's per-pixel sum stands for all the entries of its
+//! nodes in that pixel. For each key the evaluator checks, per expression, whether the
+//! expression accepts all of the key's nodes or none of them (it is *decided* there): then
+//! the key's sum is added or not, exactly as its entries would have been. A pixel holding a
+//! key where some expression is not decided is evaluated from the log's own entries instead,
+//! so the result equals [`super::evaluate`]'s up to the order of f64 additions (records are
+//! f64 sums of entries rounded once to f32).
+//!
+//! The figures match too: records carry how many entries they sum, non-finite entries are
+//! records of their own (skipped and counted as in the log).
+
+use std::borrow::Cow;
+
+use crate::log::block::{BlockView, ColourColumn, NodeColumn};
+use crate::log::index::{IndexKeys, IndexReader};
+use crate::log::{LogError, LogReader};
+use crate::lpe::LpeSet;
+
+use super::{
+    BlockOut, BlockStats, EvalError, EvalOptions, Evaluation, IndexUse, NodeMatches, PixelPass,
+    for_bits, log_name, run_pass,
+};
+
+/// Per key: the expressions that accept every node of the key (as a match table over keys),
+/// and whether some expression accepts some but not all of them.
+fn key_tables(matches: &NodeMatches, keys: &IndexKeys) -> (NodeMatches, Vec<bool>) {
+    let words = matches.words;
+    let nk = keys.len();
+    let mut all = vec![!0u64; nk * words];
+    let mut any = vec![0u64; nk * words];
+    let mut seen = vec![false; nk];
+    for (n, &k) in keys.of_nodes().iter().enumerate() {
+        let k = k as usize;
+        let row = matches.row(n);
+        if k >= nk || row.len() != words {
+            continue;
+        }
+        seen[k] = true;
+        for w in 0..words {
+            all[k * words + w] &= row[w];
+            any[k * words + w] |= row[w];
+        }
+    }
+    let mut undecided = vec![false; nk];
+    for k in 0..nk {
+        let r = k * words..(k + 1) * words;
+        if !seen[k] {
+            all[r].fill(0);
+            continue;
+        }
+        if all[r.clone()] != any[r.clone()] {
+            undecided[k] = true;
+            // Never used: such pixels are evaluated from the log.
+            all[r].fill(0);
+        }
+    }
+    (NodeMatches::from_bits(matches.exprs, words, all), undecided)
+}
+
+/// The colours of entries `s..e` of `v` as f32 (borrowed for f32 blocks).
+fn pixel_colours<'v>(
+    v: &'v BlockView<'_>,
+    s: usize,
+    e: usize,
+    buf: &'v mut Vec<[f32; 3]>,
+) -> &'v [[f32; 3]] {
+    match &v.colours {
+        ColourColumn::F32(c) => c.get(s..e).unwrap_or(&[]),
+        ColourColumn::F16 { .. } => {
+            buf.clear();
+            buf.extend((s..e).map(|i| v.rgb(i)));
+            buf
+        }
+    }
+}
+
+/// Adds pixel `i` of log block `lv` (the same pixel as the index's) through `pass`.
+fn log_pixel(
+    pass: &mut PixelPass<'_>,
+    lv: &BlockView<'_>,
+    i: usize,
+    buf: &mut Vec<[f32; 3]>,
+    st: &mut BlockStats,
+) -> Option<[f64; 4]> {
+    let span = lv.pixels.get(i)?;
+    let (s, e) = (span.start as usize, (span.start + span.len) as usize);
+    let cs = pixel_colours(lv, s, e, buf);
+    Some(match &lv.nodes {
+        NodeColumn::U16(n) => pass.accumulate(n.get(s..e)?, cs, st),
+        NodeColumn::U32(n) => pass.accumulate(n.get(s..e)?, cs, st),
+    })
+}
+
+/// Adds one index pixel's records (every key decided) to the expressions' accumulators of
+/// `pass` — RGB and the number of log entries each record sums — and returns the beauty
+/// sum. A record holding a non-finite entry is skipped and counted, as the log's entry
+/// would be. Leaner than [`PixelPass::accumulate`]: index pixels hold a few records.
+fn key_pixel<K: Copy + Into<u32>>(
+    pass: &mut PixelPass<'_>,
+    ks: &[K],
+    cs: &[[f32; 3]],
+    ns: &[u32],
+    st: &mut BlockStats,
+) -> [f64; 4] {
+    let m = pass.m;
+    let sc = &mut pass.sc;
+    let mut beauty = [0.0f64; 4];
+    for ((&k, c), &n) in ks.iter().zip(cs).zip(ns) {
+        let n = f64::from(n);
+        let v = [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])];
+        beauty = [
+            beauty[0] + v[0],
+            beauty[1] + v[1],
+            beauty[2] + v[2],
+            beauty[3] + n,
+        ];
+        let row = m.row(k.into() as usize);
+        for (e, r) in sc.emask.iter_mut().zip(row) {
+            *e |= r;
+        }
+        for_bits(row, |e| {
+            if let Some(a) = sc.acc.get_mut(e) {
+                *a = [a[0] + v[0], a[1] + v[1], a[2] + v[2], a[3] + n];
+            }
+        });
+    }
+    st.all_entries += beauty[3] as u64;
+    if !beauty[..3].iter().all(|v| v.is_finite()) {
+        // A record holds a NaN or infinite entry: redo the pixel, skipping such records.
+        for_bits(&sc.emask, |e| sc.acc[e] = [0.0; 4]);
+        beauty = [0.0; 4];
+        for ((&k, c), &n) in ks.iter().zip(cs).zip(ns) {
+            let finite = c.iter().all(|v| v.is_finite());
+            let n64 = f64::from(n);
+            if finite {
+                for l in 0..3 {
+                    beauty[l] += f64::from(c[l]);
+                }
+                beauty[3] += n64;
+            } else {
+                st.all_nonfinite += u64::from(n);
+            }
+            for_bits(m.row(k.into() as usize), |e| {
+                if finite {
+                    let a = &mut sc.acc[e];
+                    for l in 0..3 {
+                        a[l] += f64::from(c[l]);
+                    }
+                    a[3] += n64;
+                } else {
+                    st.nonfinite[e] += u64::from(n);
+                }
+            });
+        }
+    }
+    beauty
+}
+
+#[allow(clippy::too_many_arguments)]
+fn indexed_block<K: Copy + Into<u32>>(
+    reader: &LogReader,
+    b: usize,
+    iv: &BlockView<'_>,
+    ks_all: &[K],
+    key_m: &NodeMatches,
+    undecided: &[bool],
+    matches: &NodeMatches,
+    slices: &mut [&mut [[f32; 3]]],
+    opts: &EvalOptions,
+) -> Result<BlockStats, LogError> {
+    let k = matches.exprs;
+    let mut st = BlockStats::new(k);
+    if slices.is_empty() {
+        return Ok(st);
+    }
+    let first = reader.blocks()[b].first_pixel;
+    let mut out = BlockOut::new(slices, &iv.header, first, opts.normalise);
+    let mut kpass = PixelPass::new(key_m);
+    let mut npass: Option<PixelPass<'_>> = None;
+    let mut log: Option<BlockView<'_>> = None;
+    let mut buf = Vec::new();
+    let colours = iv.colours_f32();
+    let samples: Cow<'_, [u32]> = iv.samples.clone().unwrap_or(Cow::Borrowed(&[]));
+    for (i, span) in iv.pixels.iter().enumerate() {
+        let (s, e) = (span.start as usize, (span.start + span.len) as usize);
+        let (Some(ks), Some(cs), Some(ns)) =
+            (ks_all.get(s..e), colours.get(s..e), samples.get(s..e))
+        else {
+            continue;
+        };
+        let Some(local) = out.local(span.pixel.0) else {
+            continue;
+        };
+        let from_log = ks
+            .iter()
+            .any(|&key| undecided.get(key.into() as usize).copied().unwrap_or(true));
+        if from_log {
+            if log.is_none() {
+                log = Some(reader.block(b)?);
+            }
+            let lv = log.as_ref().expect("decoded above");
+            if lv.pixels.get(i).map(|p| p.pixel) != Some(span.pixel) {
+                return Err(LogError::inconsistent(
+                    format!(
+                        "index block {b} pixel {} is not the log's pixel at the same position",
+                        span.pixel.0
+                    ),
+                    iv.header.first_pixel as u64,
+                )
+                .in_block(b as u32));
+            }
+            let pass = npass.get_or_insert_with(|| PixelPass::new(matches));
+            let Some(beauty) = log_pixel(pass, lv, i, &mut buf, &mut st) else {
+                continue;
+            };
+            let n_entries = lv.pixels[i].len;
+            let scale = out.scale(span.samples, n_entries > 0, &mut st);
+            pass.put(&mut out, local, beauty, scale, &mut st, true);
+            st.pixels_from_log += 1;
+        } else {
+            let beauty = key_pixel(&mut kpass, ks, cs, ns, &mut st);
+            let scale = out.scale(span.samples, !ks.is_empty(), &mut st);
+            kpass.put(&mut out, local, beauty, scale, &mut st, true);
+            st.pixels_from_index += 1;
+        }
+    }
+    Ok(st)
+}
+
+/// [`super::evaluate_with`] from a path-space index of the same log: the same images and
+/// figures (up to the order of f64 additions), reading the index's per-key sums for every
+/// pixel where all expressions are decided and the log's entries for the others.
+///
+/// # Errors
+/// As [`super::evaluate_with`]; [`EvalError::Usage`] if `index` was opened for another log's
+/// trie; [`EvalError::Log`] if an index or log block fails to decode.
+pub fn evaluate_indexed(
+    reader: &LogReader,
+    index: &IndexReader,
+    set: &LpeSet,
+    matches: &NodeMatches,
+    opts: &EvalOptions,
+) -> Result<Evaluation, EvalError> {
+    let log = log_name(reader);
+    if reader.is_salvaged() && !opts.allow_salvaged {
+        return Err(EvalError::Salvaged { log });
+    }
+    if matches.nodes() != reader.trie().len() || matches.exprs() != set.len() {
+        return Err(EvalError::Usage {
+            log,
+            detail: "the node match table was built for another trie or set".into(),
+        });
+    }
+    if index.keys().of_nodes().len() != reader.trie().len()
+        || index.blocks().len() != reader.blocks().len()
+    {
+        return Err(EvalError::Usage {
+            log,
+            detail: format!(
+                "the index {} was opened for another log",
+                index.path().display()
+            ),
+        });
+    }
+    let (key_m, undecided) = key_tables(matches, index.keys());
+    let block_fn = |b: usize, slices: &mut [&mut [[f32; 3]]]| -> Result<BlockStats, LogError> {
+        let iv = index.block(b)?;
+        match &iv.nodes {
+            NodeColumn::U16(ks) => indexed_block(
+                reader,
+                b,
+                &iv,
+                &ks[..],
+                &key_m,
+                &undecided,
+                matches,
+                slices,
+                opts,
+            ),
+            NodeColumn::U32(ks) => indexed_block(
+                reader,
+                b,
+                &iv,
+                &ks[..],
+                &key_m,
+                &undecided,
+                matches,
+                slices,
+                opts,
+            ),
+        }
+    };
+    let usage = IndexUse {
+        path: index.path().display().to_string(),
+        depth: index.header().depth,
+        keys: index.keys().len() as u64,
+        undecided_keys: undecided.iter().filter(|&&u| u).count() as u64,
+        pixels_from_index: 0,
+        pixels_from_log: 0,
+    };
+    run_pass(reader, set, matches, opts, &block_fn, Some(usage))
+}
