@@ -744,7 +744,53 @@ struct InfoJson<'a> {
     bytes_per_entry: BytesPerEntryJson,
     f16_escapes: u64,
     labels: LabelsJson<'a>,
+    /// The path-space index next to the log (null when there is none).
+    index: Option<IndexInfoJson>,
     warnings: Vec<String>,
+}
+
+#[derive(Serialize)]
+struct IndexInfoJson {
+    path: String,
+    /// Whether it was built for this log and reads back (stale or damaged: `error` says).
+    valid: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    error: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    depth: Option<u32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    records: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    bytes: Option<u64>,
+}
+
+/// The index beside `log`, if there is one, opened against `reader`.
+fn index_info(log: &std::path::Path, reader: &LogReader) -> Option<IndexInfoJson> {
+    let path = pathlog::log::index::sidecar_path(log);
+    if !path.exists() {
+        return None;
+    }
+    let shown = path.display().to_string();
+    Some(
+        match pathlog::log::index::IndexReader::open(&path, reader) {
+            Ok(ix) => IndexInfoJson {
+                path: shown,
+                valid: true,
+                error: None,
+                depth: Some(ix.header().depth),
+                records: Some(ix.header().records),
+                bytes: Some(ix.file_len()),
+            },
+            Err(e) => IndexInfoJson {
+                path: shown,
+                valid: false,
+                error: Some(e.to_string()),
+                depth: None,
+                records: None,
+                bytes: None,
+            },
+        },
+    )
 }
 
 fn per_entry(bytes: u64, entries: u64) -> Option<f64> {
@@ -770,6 +816,7 @@ fn run_info(a: InfoArgs) -> Result<(), Failure> {
         .map(|b| u64::from(b.n_escapes))
         .sum();
     let warnings = value_warnings(c);
+    let index = index_info(&a.log, &reader);
     let mut out = std::io::stdout().lock();
     if a.json {
         let labels = &h.labels;
@@ -820,6 +867,7 @@ fn run_info(a: InfoArgs) -> Result<(), Failure> {
                 materials: table(&labels.materials),
                 lights: table(&labels.lights),
             },
+            index,
             warnings,
         };
         let _ = writeln!(
@@ -894,6 +942,29 @@ fn run_info(a: InfoArgs) -> Result<(), Failure> {
         codec_name(h.codec),
         policy_name(h.policy)
     );
+    match &index {
+        Some(IndexInfoJson {
+            path,
+            valid: true,
+            depth: Some(d),
+            records: Some(r),
+            bytes: Some(b),
+            ..
+        }) => {
+            let _ = writeln!(
+                out,
+                "index:      {path} (depth {d}, {r} records, {b} bytes)"
+            );
+        }
+        Some(IndexInfoJson { error, .. }) => {
+            let _ = writeln!(
+                out,
+                "index:      not usable: {}",
+                error.as_deref().unwrap_or("unknown")
+            );
+        }
+        None => {}
+    }
     let _ = writeln!(out, "counts:");
     for (name, v) in [
         ("pixels", c.pixels),

@@ -437,3 +437,106 @@ fn independent_readers_see_the_layers() {
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
     assert!(stderr(&o).contains("direct.R"), "{}", stderr(&o));
 }
+
+#[test]
+fn index_is_built_used_by_eval_and_ignored_when_stale() {
+    let dir = TempDir::new("cli-index");
+    let log = dir.path("r.plog");
+    random_log(7, 5, 12, 3).write(&log);
+    let eval_json = |mode: &str, out: &Path| -> serde_json::Value {
+        let o = pathlog(&[
+            "eval",
+            s(&log),
+            "--preset",
+            "gi",
+            "--lpe",
+            "C<RD>{2}L=two",
+            "--beauty",
+            "--index",
+            mode,
+            "--json",
+            "--out",
+            s(out),
+        ]);
+        assert!(o.status.success(), "{mode}: {}", stderr(&o));
+        serde_json::from_str(&stdout(&o)).expect("json")
+    };
+    // Without an index: `auto` evaluates from the log, `require` fails naming the file.
+    let flat_exr = dir.path("flat.exr");
+    let v = eval_json("auto", &flat_exr);
+    assert!(v["logs"][0]["index"].is_null());
+    let o = pathlog(&[
+        "eval",
+        s(&log),
+        "--preset",
+        "gi",
+        "--index",
+        "require",
+        "--out",
+        s(&dir.path("x.exr")),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("r.plog.pidx"), "{}", stderr(&o));
+
+    // Build it (text and JSON reports).
+    let o = pathlog(&["index", s(&log), "--depth", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("r.plog.pidx"), "{}", stdout(&o));
+    let o = pathlog(&["index", "--json", s(&log)]);
+    let j: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("json");
+    assert_eq!(j["logs"][0]["ok"], true);
+    assert_eq!(j["logs"][0]["depth"], 2);
+    assert_eq!(j["logs"][0]["pixels"], 35);
+
+    // Used by default; same layers as without it.
+    let ix_exr = dir.path("ix.exr");
+    let v = eval_json("auto", &ix_exr);
+    let ix = &v["logs"][0]["index"];
+    assert_eq!(ix["depth"], 2);
+    let total = ix["pixels_from_index"].as_u64().unwrap() + ix["pixels_from_log"].as_u64().unwrap();
+    assert_eq!(total, 35);
+    assert!(ix["pixels_from_index"].as_u64().unwrap() > 0);
+    let a = read_exr(&flat_exr).expect("flat exr");
+    let b = read_exr(&ix_exr).expect("indexed exr");
+    assert_eq!(
+        a.channels.keys().collect::<Vec<_>>(),
+        b.channels.keys().collect::<Vec<_>>()
+    );
+    assert_eq!(a.channels.len(), 9);
+    for (name, va) in &a.channels {
+        for (p, q) in va.iter().zip(&b.channels[name]) {
+            assert!(
+                (p - q).abs() <= 1e-6 * p.abs().max(q.abs()),
+                "{name}: {p} vs {q}"
+            );
+        }
+    }
+
+    // The log rewritten: the index is stale, `auto` warns and goes on, `require` fails.
+    random_log(7, 5, 12, 4).write(&log);
+    let v = eval_json("auto", &dir.path("stale.exr"));
+    assert!(v["logs"][0]["index"].is_null());
+    let warnings = v["logs"][0]["warnings"].to_string();
+    assert!(warnings.contains("stale index"), "{warnings}");
+    let o = pathlog(&[
+        "eval",
+        s(&log),
+        "--preset",
+        "gi",
+        "--index",
+        "require",
+        "--out",
+        s(&dir.path("y.exr")),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("stale index"), "{}", stderr(&o));
+
+    // Bad depth is bad input; a missing log fails with exit 1.
+    assert_eq!(
+        pathlog(&["index", s(&log), "--depth", "0"]).status.code(),
+        Some(2)
+    );
+    let o = pathlog(&["index", s(&dir.path("none.plog"))]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("none.plog"), "{}", stderr(&o));
+}

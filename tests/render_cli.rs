@@ -198,4 +198,59 @@ fn demo_renders_evaluates_and_suggests_a_next_command() {
     let layers = img.channels.keys().filter(|c| c.ends_with(".R")).count();
     assert_eq!(layers, pathlog::lpe::presets::all().len());
     assert!(d.join("cbox.plog").exists() && d.join("cbox.exr").exists());
+    assert!(
+        d.join("cbox.plog.pidx").exists(),
+        "the demo builds the index"
+    );
+}
+
+#[test]
+fn render_index_builds_the_sidecar_that_eval_uses() {
+    let d = dir("index");
+    let log = d.join("c.plog");
+    let out = pathlog(&[
+        "render",
+        &fixture("cbox.xml"),
+        "--out",
+        log.to_str().unwrap(),
+        "--spp",
+        "2",
+        "--width",
+        "16",
+        "--height",
+        "12",
+        "--index",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let j: serde_json::Value = serde_json::from_str(&text(&out.stdout)).unwrap();
+    let ix = &j["index"];
+    assert_eq!(ix["depth"], pathlog::log::index::DEFAULT_DEPTH);
+    assert!(ix["records"].as_u64().unwrap() > 0);
+    assert!(d.join("c.plog.pidx").exists());
+    let info = pathlog(&["info", log.to_str().unwrap()]);
+    assert!(
+        text(&info.stdout).contains("c.plog.pidx (depth"),
+        "{}",
+        text(&info.stdout)
+    );
+    let e = pathlog(&[
+        "eval",
+        log.to_str().unwrap(),
+        "--preset",
+        "gi",
+        "--index",
+        "require",
+        "--out",
+        d.join("gi.exr").to_str().unwrap(),
+    ]);
+    assert!(e.status.success(), "{}", text(&e.stderr));
+    assert!(
+        text(&e.stdout).contains("from its sums"),
+        "{}",
+        text(&e.stdout)
+    );
+    // --index needs a log.
+    let bad = pathlog(&["render", &fixture("cbox.xml"), "--no-log", "--index"]);
+    assert_eq!(bad.status.code(), Some(2));
 }

@@ -76,6 +76,10 @@ pub struct RenderArgs {
     /// Render without writing a log.
     #[arg(long)]
     pub no_log: bool,
+    /// After writing the log, also build its path-space index (LOG.pidx at the default
+    /// prefix depth; see `pathlog index`), which `pathlog eval` then reads.
+    #[arg(long, conflicts_with = "no_log")]
+    pub index: bool,
     /// Accumulate this expression (or preset) during the render into layer `name` of the
     /// beauty EXR; repeatable.
     #[arg(long, value_name = "EXPR[=name]")]
@@ -169,6 +173,38 @@ struct RenderJson {
     log: Option<LogJson>,
     beauty: Option<PathBuf>,
     reference_layers: Vec<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    index: Option<IndexJson>,
+}
+
+#[derive(Serialize)]
+struct IndexJson {
+    path: PathBuf,
+    bytes: u64,
+    depth: u32,
+    records: u64,
+    seconds: f64,
+}
+
+/// Builds the index of the log `log` (at the default depth), timed.
+fn build_log_index(log: &std::path::Path) -> Result<IndexJson, Failure> {
+    let fail = |m: String| Failure {
+        message: format!("error: {m}"),
+        bad_input: false,
+    };
+    let t = Instant::now();
+    let reader = pathlog::log::LogReader::open(log).map_err(|e| fail(e.to_string()))?;
+    let path = pathlog::log::index::sidecar_path(log);
+    let depth = pathlog::log::index::DEFAULT_DEPTH;
+    let s = pathlog::log::index::build_index(&reader, depth, &path, &|_| {})
+        .map_err(|e| fail(e.to_string()))?;
+    Ok(IndexJson {
+        path: s.path,
+        bytes: s.file_len,
+        depth,
+        records: s.header.records,
+        seconds: t.elapsed().as_secs_f64(),
+    })
 }
 
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
@@ -413,6 +449,10 @@ pub fn render_scene(a: &RenderArgs) -> Result<Rendered, Failure> {
 pub fn run_render(a: RenderArgs) -> Result<(), Failure> {
     let r = render_scene(&a)?;
     let o = &r.out;
+    let index = match (&o.log, a.index) {
+        (Some(l), true) => Some(build_log_index(&l.path)?),
+        _ => None,
+    };
     let m = mean(&o.beauty);
     let sps = o.samples as f64 / o.seconds.max(1e-9);
     if a.json {
@@ -447,6 +487,7 @@ pub fn run_render(a: RenderArgs) -> Result<(), Failure> {
             }),
             beauty: a.beauty.clone(),
             reference_layers: r.reference_names.clone(),
+            index,
         };
         println!("{}", serde_json::to_string(&j).unwrap_or_default());
         return Ok(());
@@ -469,6 +510,16 @@ pub fn run_render(a: RenderArgs) -> Result<(), Failure> {
             l.header.counts.entries,
             l.header.counts.distinct_paths,
             l.file_len as f64 / l.header.counts.entries.max(1) as f64
+        );
+    }
+    if let Some(ix) = &index {
+        println!(
+            "index: {} ({} bytes, depth {}, {} records) in {:.2} s",
+            ix.path.display(),
+            ix.bytes,
+            ix.depth,
+            ix.records,
+            ix.seconds
         );
     }
     if let Some(b) = &a.beauty {
@@ -535,7 +586,7 @@ pub fn run_demo(a: DemoArgs) -> Result<(), Failure> {
     let layers_path = a.out_dir.join("presets.exr");
 
     println!(
-        "1/2  rendering {} at {}x{}, {} samples/pixel ...",
+        "1/3  rendering {} at {}x{}, {} samples/pixel ...",
         scene.display(),
         a.size,
         a.size,
@@ -555,6 +606,7 @@ pub fn run_demo(a: DemoArgs) -> Result<(), Failure> {
         zstd: None,
         drop_invalid: false,
         no_log: false,
+        index: false,
         reference_lpe: Vec::new(),
         width: Some(a.size),
         height: Some(a.size),
@@ -581,6 +633,16 @@ pub fn run_demo(a: DemoArgs) -> Result<(), Failure> {
         beauty.display()
     );
 
+    println!("2/3  building the log's path-space index ...");
+    let ix = build_log_index(&log)?;
+    println!(
+        "     {:.2} s: {} ({:.1} MB, {:.1}% of the log)",
+        ix.seconds,
+        ix.path.display(),
+        ix.bytes as f64 / 1e6,
+        ix.bytes as f64 * 100.0 / log_bytes.max(1) as f64
+    );
+
     let t = Instant::now();
     let mut list = ExprList::new();
     for p in presets::all() {
@@ -600,16 +662,21 @@ pub fn run_demo(a: DemoArgs) -> Result<(), Failure> {
         })
         .collect();
     println!(
-        "2/2  evaluating all {} presets from the log ...",
+        "3/3  evaluating all {} presets from the index and the log ...",
         specs.len()
     );
     let reader = pathlog::log::LogReader::open(&log).map_err(|e| fail(e.to_string()))?;
     let prepared =
         pathlog::eval::compile_for(&specs, reader.alphabet(), &log.display().to_string())
             .map_err(|e| fail(e.to_string()))?;
-    let ev = pathlog::eval::evaluate(
+    let index = pathlog::log::index::IndexReader::open(&ix.path, &reader)
+        .map_err(|e| fail(e.to_string()))?;
+    let matches = pathlog::eval::NodeMatches::build(&prepared.set, reader.trie());
+    let ev = pathlog::eval::evaluate_indexed(
         &reader,
+        &index,
         &prepared.set,
+        &matches,
         &pathlog::eval::EvalOptions::default(),
     )
     .map_err(|e| fail(e.to_string()))?;

@@ -46,7 +46,7 @@ pub const INDEX_VERSION: u32 = 1;
 /// The header section's kind.
 pub const SECTION_INDEX_HEADER: [u8; 4] = *b"PXHD";
 /// The default prefix depth `D` (events from the root, the camera's included).
-pub const DEFAULT_DEPTH: u32 = 3;
+pub const DEFAULT_DEPTH: u32 = 2;
 /// The deepest prefix depth accepted.
 pub const MAX_DEPTH: u32 = 64;
 /// Offset of the header section.
