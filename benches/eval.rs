@@ -8,7 +8,8 @@
 //! and zstd-1 blocks are measured (set `PATHLOG_BENCH_RAW_ONLY=1` to skip zstd).
 //!
 //! Measured: the floor; `evaluate_with` (the block pass) for 1 expression (`gi`), 8 and 32
-//! (presets); the whole `evaluate` for 32 (node table included); and the node table alone.
+//! (presets); the whole `evaluate` for 32 (node table included); the node table alone; and
+//! `evaluate_indexed` from the log's path-space index (default depth) for 1, 8 and 32.
 
 use std::hint::black_box;
 use std::path::{Path, PathBuf};
@@ -269,6 +270,44 @@ fn bench(c: &mut Criterion) {
                     b.iter(|| black_box(NodeMatches::build(&set, r.trie())))
                 });
             }
+        }
+        // From the path-space index (raw blocks only: the index itself is always raw).
+        if codec == BlockCodec::Raw {
+            let ix_path = pathlog::log::index::sidecar_path(&path);
+            let t = std::time::Instant::now();
+            let depth = pathlog::log::index::DEFAULT_DEPTH;
+            let s = pathlog::log::index::build_index(&r, depth, &ix_path, &|_| {})
+                .expect("index builds");
+            eprintln!(
+                "index at depth {depth}: {} records ({:.2} per pixel), {} bytes ({:.1}% of the \
+                 log), built in {:.2} s",
+                s.header.records,
+                s.header.records as f64 / f64::from(W * H),
+                s.file_len,
+                s.file_len as f64 * 100.0 / r.file_len() as f64,
+                t.elapsed().as_secs_f64()
+            );
+            let ix = pathlog::log::index::IndexReader::open(&ix_path, &r).expect("index opens");
+            for n in [1usize, 8, 32] {
+                let set = LpeSet::compile(&specs(n), r.alphabet(), &CompileOptions::default())
+                    .expect("compiles")
+                    .set;
+                let m = NodeMatches::build(&set, r.trie());
+                let once = eval::evaluate_indexed(&r, &ix, &set, &m, &opts).expect("eval");
+                let u = once.index.as_ref().expect("index use");
+                eprintln!(
+                    "indexed, {n} expressions: {} of {} pixels from the index, {} undecided keys",
+                    u.pixels_from_index,
+                    u.pixels_from_index + u.pixels_from_log,
+                    u.undecided_keys
+                );
+                g.bench_function(format!("indexed_{n}_expressions"), |b| {
+                    b.iter(|| {
+                        black_box(eval::evaluate_indexed(&r, &ix, &set, &m, &opts).expect("eval"))
+                    })
+                });
+            }
+            let _ = std::fs::remove_file(&ix_path);
         }
         g.finish();
         drop(r);

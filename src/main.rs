@@ -1086,6 +1086,16 @@ struct VerifyJson {
     open_error: Option<ProblemJson>,
     salvage: Option<SalvageJson>,
     salvage_error: Option<ProblemJson>,
+    /// The path-space index next to the log, when there is one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    index: Option<IndexVerifyJson>,
+}
+
+#[derive(Serialize)]
+struct IndexVerifyJson {
+    path: String,
+    ok: bool,
+    problems: Vec<ProblemJson>,
 }
 
 /// One problem as a line: where, then what (the file is named once, above).
@@ -1107,6 +1117,7 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
         open_error: None,
         salvage: None,
         salvage_error: None,
+        index: None,
     };
     let mut text = Vec::new();
     match LogReader::open(&a.log) {
@@ -1131,6 +1142,33 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
                 for p in &v.problems {
                     text.push(format!("  {}", problem_line(p)));
                 }
+            }
+            let ix_path = pathlog::log::index::sidecar_path(&a.log);
+            if ix_path.exists() {
+                let ix_shown = ix_path.display().to_string();
+                let problems = match pathlog::log::index::IndexReader::open(&ix_path, &reader) {
+                    Ok(ix) => ix.verify(&reader),
+                    Err(e) => vec![e],
+                };
+                if problems.is_empty() {
+                    text.push(format!("index ok: {ix_shown}"));
+                } else {
+                    report.ok = false;
+                    text.push(format!(
+                        "FAILED: index {ix_shown}: {} problem{} (eval ignores it; rebuild it \
+                         with `pathlog index` or delete it)",
+                        problems.len(),
+                        if problems.len() == 1 { "" } else { "s" }
+                    ));
+                    for p in &problems {
+                        text.push(format!("  {}", problem_line(p)));
+                    }
+                }
+                report.index = Some(IndexVerifyJson {
+                    path: ix_shown,
+                    ok: problems.is_empty(),
+                    problems: problems.iter().map(ProblemJson::from).collect(),
+                });
             }
         }
         Err(e) => {

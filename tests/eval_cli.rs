@@ -512,6 +512,11 @@ fn index_is_built_used_by_eval_and_ignored_when_stale() {
         }
     }
 
+    // verify checks the index too.
+    let o = pathlog(&["verify", s(&log)]);
+    assert!(o.status.success(), "{}", stdout(&o));
+    assert!(stdout(&o).contains("index ok"), "{}", stdout(&o));
+
     // The log rewritten: the index is stale, `auto` warns and goes on, `require` fails.
     random_log(7, 5, 12, 4).write(&log);
     let v = eval_json("auto", &dir.path("stale.exr"));
@@ -530,6 +535,10 @@ fn index_is_built_used_by_eval_and_ignored_when_stale() {
     ]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("stale index"), "{}", stderr(&o));
+    let o = pathlog(&["verify", "--json", s(&log)]);
+    assert_eq!(o.status.code(), Some(1));
+    let j: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("json");
+    assert_eq!(j["index"]["ok"], false);
 
     // Bad depth is bad input; a missing log fails with exit 1.
     assert_eq!(

@@ -228,7 +228,9 @@ fn a_stale_or_damaged_index_is_refused_naming_the_file() {
     let r = LogReader::open(&p).unwrap();
     let ix_path = sidecar_path(&p);
     build_index(&r, 3, &ix_path, &|_| {}).unwrap();
-    assert!(IndexReader::open(&ix_path, &r).is_ok());
+    let ix = IndexReader::open(&ix_path, &r).unwrap();
+    assert!(ix.verify(&r).is_empty(), "{:?}", ix.verify(&r));
+    drop(ix);
 
     // The log re-rendered with other contributions: the index no longer describes it.
     drop(r);
@@ -247,6 +249,9 @@ fn a_stale_or_damaged_index_is_refused_naming_the_file() {
     bytes[at] ^= 0x40;
     std::fs::write(&ix_path, &bytes).unwrap();
     let ix = IndexReader::open(&ix_path, &r2).unwrap();
+    let problems = ix.verify(&r2);
+    assert_eq!(problems.len(), 1, "{problems:?}");
+    assert_eq!(problems[0].block, Some(1));
     let set = compile(&r2, &random_specs());
     let m = NodeMatches::build(&set, r2.trie());
     let err = eval::evaluate_indexed(&r2, &ix, &set, &m, &EvalOptions::default()).unwrap_err();

@@ -90,7 +90,10 @@ impl LogOpts {
 images, without re-rendering.\n\n\
 Every distinct path of a log is matched once (the path trie is walked parent before child), \
 then one parallel pass over the log's blocks adds each contribution to every expression it \
-matches, per pixel in f64, written as f32 (or f16 with --half). Pixel values are the mean \
+matches, per pixel in f64, written as f32 (or f16 with --half). When the log has a \
+path-space index (LOG.pidx, made by `pathlog index` or `render --index`), the pass reads its \
+per-pixel sums instead wherever every expression is decided, and the log's entries only for \
+the other pixels: the same images, in a fraction of the time (--index). Pixel values are the mean \
 per sample (the sum divided by the pixel's sample count), as the renderer's own image; \
 --sum writes plain sums.\n\n\
 Expressions: --lpe EXPR[=name] (default names lpe1, lpe2, … in order), --preset NAME[=name] \

@@ -642,6 +642,61 @@ impl IndexReader {
         &self.blocks
     }
 
+    /// Checks every block completely, in parallel, against the log: payload CRC, contents,
+    /// records sorted by key, and per pixel the same pixel id and sample count as the log's
+    /// and records summing exactly the log's entry count. Returns the problems found (empty:
+    /// intact), each naming the index file, block and offset.
+    pub fn verify(&self, log: &LogReader) -> Vec<LogError> {
+        let ps = self.path.display().to_string();
+        let results: Vec<Vec<LogError>> = (0..self.blocks.len())
+            .into_par_iter()
+            .map(|b| {
+                let iv = match self.block(b) {
+                    Ok(v) => v,
+                    Err(e) => return vec![e],
+                };
+                let at = self.blocks[b].offset;
+                let bad = |m: String| {
+                    LogError::inconsistent(m, at)
+                        .in_block(b as u32)
+                        .with_path(ps.clone())
+                };
+                let mut problems = Vec::new();
+                if let Err(m) = iv.check_sorted() {
+                    problems.push(bad(m));
+                }
+                let lv = match log.block(b) {
+                    Ok(v) => v,
+                    // The log's own damage is reported by the log's verification.
+                    Err(_) => return problems,
+                };
+                if iv.pixels.len() != lv.pixels.len() {
+                    problems.push(bad(format!(
+                        "{} pixels, the log's block has {}",
+                        iv.pixels.len(),
+                        lv.pixels.len()
+                    )));
+                    return problems;
+                }
+                for (p, q) in iv.pixels.iter().zip(&lv.pixels) {
+                    let counted: u64 = (p.start..p.start + p.len)
+                        .map(|i| u64::from(iv.sample(i as usize)))
+                        .sum();
+                    if p.pixel != q.pixel || p.samples != q.samples || counted != u64::from(q.len) {
+                        problems.push(bad(format!(
+                            "pixel {}: {} samples and {counted} entries, the log has pixel {} \
+                             with {} samples and {} entries",
+                            p.pixel.0, p.samples, q.pixel.0, q.samples, q.len
+                        )));
+                        break;
+                    }
+                }
+                problems
+            })
+            .collect();
+        results.into_iter().flatten().collect()
+    }
+
     /// Decodes block `i` (the log's block `i`, summed by key) and checks its payload CRC.
     pub fn block(&self, i: usize) -> Result<BlockView<'_>, LogError> {
         let ps = || self.path.display().to_string();
