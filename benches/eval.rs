@@ -4,7 +4,8 @@
 //! Run: `cargo bench --bench eval -- --warm-up-time 1 --measurement-time 3`. The log is
 //! synthesised through the public writer API: a pool of distinct complete paths (1–5
 //! bounces over a Cornell-box-like alphabet, NEE to two lights, some O and B ends), and per
-//! pixel 10–30 of them (aggregated, so per-pixel entries are sorted by node id). Both raw
+//! pixel 10–30 of them (aggregated, so per-pixel entries are sorted by node id), all starting
+//! on the object of the pixel's region (a pixel sees one object first, as in a render). Both raw
 //! and zstd-1 blocks are measured (set `PATHLOG_BENCH_RAW_ONLY=1` to skip zstd).
 //!
 //! Measured: the floor; `evaluate_with` (the block pass) for 1 expression (`gi`), 8 and 32
@@ -75,8 +76,14 @@ fn path_pool() -> Vec<Vec<Event>> {
             let s = hash(r ^ ((d as u64 + 1) * 0x9E37));
             let (ty, sc) = kinds[(s % kinds.len() as u64) as usize];
             let mut e = Event::new(ty, sc);
-            e.object = Some(ObjectId(((s >> 8) % 8) as u32));
-            e.material = Some(MaterialId(((s >> 16) % 4) as u32));
+            let object = ((s >> 8) % 8) as u32;
+            e.object = Some(ObjectId(object));
+            // The first surface's material is its object's, as in a scene.
+            e.material = Some(MaterialId(if d == 0 {
+                object % 4
+            } else {
+                ((s >> 16) % 4) as u32
+            }));
             p.push(e);
         }
         p.push(match (r >> 20) % 20 {
@@ -111,7 +118,17 @@ fn write(dir: &Path, codec: BlockCodec) -> (PathBuf, u64) {
         ..WriterOptions::default()
     };
     let w = LogWriter::create(&path, info, &a, opts).expect("create");
-    let pool: Vec<NodeId> = path_pool().iter().map(|p| w.trie().path(p)).collect();
+    // The pool grouped by the object of the first hit: a pixel sees one object first, as in
+    // a render (8 regions of the image, one per object).
+    let mut by_first: Vec<Vec<NodeId>> = vec![Vec::new(); 8];
+    for p in path_pool() {
+        let o = p
+            .get(1)
+            .and_then(|e| e.object)
+            .map_or(0, |o| o.0 as usize % 8);
+        let node = w.trie().path(&p);
+        by_first[o].push(node);
+    }
     let tiles: Vec<(u32, u32)> = (0..H.div_ceil(TILE))
         .flat_map(|ty| (0..W.div_ceil(TILE)).map(move |tx| (tx, ty)))
         .collect();
@@ -126,7 +143,8 @@ fn write(dir: &Path, codec: BlockCodec) -> (PathBuf, u64) {
                     let r = hash(seed | i);
                     // Skewed choice: short, common paths are picked more often.
                     let u = unit(r);
-                    let node = pool[((u * u) * POOL as f32) as usize % POOL];
+                    let pool = &by_first[((x / 240 + (y / 270) * 8) % 8) as usize];
+                    let node = pool[((u * u) * pool.len() as f32) as usize % pool.len()];
                     let v = unit(r ^ 0x55) * 0.5;
                     b.add(p, node, 0, [v, v * 0.9, v * 0.7]);
                 }

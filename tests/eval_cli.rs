@@ -438,11 +438,81 @@ fn independent_readers_see_the_layers() {
     assert!(stderr(&o).contains("direct.R"), "{}", stderr(&o));
 }
 
+/// A log whose pixels, as in a render, each see one object first and then bounce around:
+/// paths 1–5 events long, to lights key/fill, sometimes to the background.
+fn coherent_log(w: u32, h: u32, seed: u32) -> TestLog {
+    let objects = ["floor", "wall", "box"];
+    let mut t = TestLog::new(w, h, 4);
+    for y in 0..h {
+        for x in 0..w {
+            let first = objects[((x / 3 + y / 2) % 3) as usize];
+            for k in 0..12u32 {
+                let r = (x * 7 + y * 13 + k * 5 + seed * 11) % 17;
+                let mut p = format!("C<RD'{first}'>");
+                for b in 0..(r % 4) {
+                    let kind = if (r + b).is_multiple_of(3) {
+                        "RG"
+                    } else {
+                        "RD"
+                    };
+                    p.push_str(&format!("<{kind}'{}'>", objects[((r + b) % 3) as usize]));
+                }
+                p.push_str(match r % 5 {
+                    0 => "B",
+                    1 | 2 => "<L'fill'>",
+                    _ => "<L'key'>",
+                });
+                let v = (r + 1) as f32 / 32.0;
+                t.add(x, y, &p, [v, v * 0.5, v * 0.25]);
+            }
+        }
+    }
+    t
+}
+
+#[test]
+fn an_index_that_does_not_help_is_ignored_unless_required() {
+    let dir = TempDir::new("cli-index-useless");
+    let log = dir.path("r.plog");
+    // Every entry starts with a random first event: keys barely merge.
+    random_log(6, 4, 12, 3).write(&log);
+    let o = pathlog(&["index", s(&log), "--depth", "3"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("will not make eval faster"),
+        "{}",
+        stderr(&o)
+    );
+    let run = |mode: &str| -> serde_json::Value {
+        let o = pathlog(&[
+            "eval",
+            s(&log),
+            "--preset",
+            "gi",
+            "--index",
+            mode,
+            "--json",
+            "--out",
+            s(&dir.path("o.exr")),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        serde_json::from_str(&stdout(&o)).expect("json")
+    };
+    let v = run("auto");
+    assert!(v["logs"][0]["index"].is_null());
+    assert!(
+        v["logs"][0]["warnings"]
+            .to_string()
+            .contains("no faster than the log")
+    );
+    assert_eq!(run("require")["logs"][0]["index"]["depth"], 3);
+}
+
 #[test]
 fn index_is_built_used_by_eval_and_ignored_when_stale() {
     let dir = TempDir::new("cli-index");
     let log = dir.path("r.plog");
-    random_log(7, 5, 12, 3).write(&log);
+    coherent_log(7, 5, 0).write(&log);
     let eval_json = |mode: &str, out: &Path| -> serde_json::Value {
         let o = pathlog(&[
             "eval",
@@ -450,7 +520,7 @@ fn index_is_built_used_by_eval_and_ignored_when_stale() {
             "--preset",
             "gi",
             "--lpe",
-            "C<RD>{2}L=two",
+            "C<RD'floor'>.*L=floor",
             "--beauty",
             "--index",
             mode,
@@ -518,7 +588,7 @@ fn index_is_built_used_by_eval_and_ignored_when_stale() {
     assert!(stdout(&o).contains("index ok"), "{}", stdout(&o));
 
     // The log rewritten: the index is stale, `auto` warns and goes on, `require` fails.
-    random_log(7, 5, 12, 4).write(&log);
+    coherent_log(7, 5, 1).write(&log);
     let v = eval_json("auto", &dir.path("stale.exr"));
     assert!(v["logs"][0]["index"].is_null());
     let warnings = v["logs"][0]["warnings"].to_string();

@@ -12,7 +12,7 @@ use pathlog::eval::{
 use pathlog::log::index::{DEFAULT_DEPTH, IndexReader, build_index, sidecar_path};
 use pathlog::log::{LogReader, RenderInfo, WriterOptions};
 use pathlog::lpe::{Dialect, LpeSpec, presets};
-use pathlog::trace::render::{RenderOptions, RenderOutput, compile_reference, render};
+use pathlog::trace::render::{RenderOptions, compile_reference, render};
 use pathlog::trace::scene::load_scene;
 use pathlog::trace::world::World;
 
@@ -117,13 +117,15 @@ fn check_scene(
     let reader = LogReader::open(&log).unwrap();
     let prepared = compile_for(&specs, reader.alphabet(), "log").unwrap();
     let ev = evaluate(&reader, &prepared.set, &EvalOptions::default()).unwrap();
-    check_against_render(scene, "log", &specs, &ev, &out);
-    // From the path-space index, at a shallow and the default depth: the same oracle.
+    check_against_render(scene, "log", &specs, &ev, &out.reference, &out.beauty);
+    // From the path-space index, at several depths: the same oracle, for the whole set at
+    // once and for each expression alone (where most are decided and come from the index).
     let matches = NodeMatches::build(&prepared.set, reader.trie());
-    for depth in [1, DEFAULT_DEPTH] {
+    for depth in [1, DEFAULT_DEPTH, 4] {
         let ix_path = sidecar_path(&log);
         build_index(&reader, depth, &ix_path, &|_| {}).unwrap();
         let ix = IndexReader::open(&ix_path, &reader).unwrap();
+        let how = format!("index depth {depth}");
         let evi = evaluate_indexed(
             &reader,
             &ix,
@@ -132,30 +134,55 @@ fn check_scene(
             &EvalOptions::default(),
         )
         .unwrap();
-        let u = evi.index.as_ref().unwrap();
-        assert!(
-            u.pixels_from_index > 0,
-            "{scene}: depth {depth}: index unused"
-        );
-        check_against_render(scene, &format!("index depth {depth}"), &specs, &evi, &out);
+        check_against_render(scene, &how, &specs, &evi, &out.reference, &out.beauty);
         for (a, b) in ev.layers.iter().zip(&evi.layers) {
             assert_eq!(a.stats.entries, b.stats.entries, "{scene}: {}", a.name);
         }
+        let mut from_index = 0;
+        for (k, spec) in specs.iter().enumerate() {
+            let one = compile_for(std::slice::from_ref(spec), reader.alphabet(), "log").unwrap();
+            let m = NodeMatches::build(&one.set, reader.trie());
+            let e1 = evaluate_indexed(&reader, &ix, &one.set, &m, &EvalOptions::default()).unwrap();
+            let u = e1.index.as_ref().unwrap();
+            from_index += usize::from(u.pixels_from_index > 0);
+            let reference = std::slice::from_ref(&out.reference[k]);
+            check_layers(
+                scene,
+                &format!("{how}, alone"),
+                std::slice::from_ref(spec),
+                &e1,
+                reference,
+            );
+        }
+        // Measured: 42 of 43 (cbox) and 42 of 45 (glossy) at depth 2; depth 1 merges every
+        // path into its terminator, so few expressions are decided there.
+        let wanted = if depth >= DEFAULT_DEPTH {
+            specs.len() * 9 / 10
+        } else {
+            1
+        };
+        assert!(
+            from_index >= wanted,
+            "{scene}: depth {depth}: only {from_index} of {} expressions read the index",
+            specs.len()
+        );
     }
 }
 
-fn check_against_render(
+/// Every layer of `ev` equals its in-render reference within 1e-6 relative per pixel;
+/// returns how many layers caught light.
+fn check_layers(
     scene: &str,
     how: &str,
     specs: &[LpeSpec],
     ev: &Evaluation,
-    out: &RenderOutput,
-) {
+    reference: &[Vec<[f32; 3]>],
+) -> usize {
     assert_eq!(ev.layers.len(), specs.len());
     let mut nonzero_layers = 0;
     for (k, spec) in specs.iter().enumerate() {
         let post = &ev.layers[k].pixels;
-        let inrender = &out.reference[k];
+        let inrender = &reference[k];
         let mut any = false;
         for (i, (a, b)) in post.iter().zip(inrender).enumerate() {
             for c in 0..3 {
@@ -172,6 +199,18 @@ fn check_against_render(
         }
         nonzero_layers += usize::from(any);
     }
+    nonzero_layers
+}
+
+fn check_against_render(
+    scene: &str,
+    how: &str,
+    specs: &[LpeSpec],
+    ev: &Evaluation,
+    reference: &[Vec<[f32; 3]>],
+    beauty: &[[f32; 3]],
+) {
+    let nonzero_layers = check_layers(scene, how, specs, ev, reference);
     // The comparison means something only if most layers caught light.
     assert!(
         nonzero_layers * 2 > specs.len(),
@@ -179,7 +218,7 @@ fn check_against_render(
         specs.len()
     );
     // And the beauty is the same image as the render's.
-    for (a, b) in ev.beauty.pixels.iter().zip(&out.beauty) {
+    for (a, b) in ev.beauty.pixels.iter().zip(beauty) {
         for c in 0..3 {
             let (a, b) = (f64::from(a[c]), f64::from(b[c]));
             assert!((a - b).abs() <= 1e-6 * a.abs().max(b.abs()) + 1e-30);

@@ -588,6 +588,16 @@ fn eval_one(
         }
         IndexMode::Auto if !sidecar.exists() => None,
         mode => match pathlog::log::index::IndexReader::open(&sidecar, &reader) {
+            Ok(ix) if mode == IndexMode::Auto && !ix.is_useful() => {
+                notes.push(format!(
+                    "{}: {} records for {} log entries, no faster than the log: evaluated \
+                     from the log alone (--index require uses it anyway)",
+                    sidecar.display(),
+                    ix.header().records,
+                    ix.header().entries + ix.header().nonfinite
+                ));
+                None
+            }
             Ok(ix) => Some(ix),
             Err(e) if mode == IndexMode::Require => {
                 return Err(format!("{e} (--index require)"));

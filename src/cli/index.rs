@@ -161,6 +161,14 @@ pub fn run_index(a: IndexArgs) -> Result<(), Failure> {
                         row.ratio_to_log * 100.0,
                         row.seconds
                     );
+                    if row.records.saturating_mul(2) > row.entries {
+                        eprintln!(
+                            "warning: {}: the index holds more than half as many records as \
+                             the log has entries, so it will not make eval faster (eval ignores \
+                             it unless --index require); a smaller --depth merges more",
+                            row.index.as_deref().unwrap_or("")
+                        );
+                    }
                 }
             }
         }

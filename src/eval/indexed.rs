@@ -158,6 +158,26 @@ fn key_pixel<K: Copy + Into<u32>>(
     beauty
 }
 
+/// Pixels of index block `iv` that hold a key where some expression is not decided.
+fn undecided_pixels<K: Copy + Into<u32>>(
+    iv: &BlockView<'_>,
+    ks: &[K],
+    undecided: &[bool],
+) -> usize {
+    if !undecided.iter().any(|&u| u) {
+        return 0;
+    }
+    iv.pixels
+        .iter()
+        .filter(|p| {
+            ks.get(p.start as usize..(p.start + p.len) as usize)
+                .unwrap_or(&[])
+                .iter()
+                .any(|&k| undecided.get(k.into() as usize).copied().unwrap_or(true))
+        })
+        .count()
+}
+
 #[allow(clippy::too_many_arguments)]
 fn indexed_block<K: Copy + Into<u32>>(
     reader: &LogReader,
@@ -267,6 +287,23 @@ pub fn evaluate_indexed(
     let (key_m, undecided) = key_tables(matches, index.keys());
     let block_fn = |b: usize, slices: &mut [&mut [[f32; 3]]]| -> Result<BlockStats, LogError> {
         let iv = index.block(b)?;
+        // A block where most pixels hold an undecided key is cheaper from the log alone (the
+        // same result) than pixel by pixel from both.
+        let from_log = match &iv.nodes {
+            NodeColumn::U16(ks) => undecided_pixels(&iv, &ks[..], &undecided),
+            NodeColumn::U32(ks) => undecided_pixels(&iv, &ks[..], &undecided),
+        };
+        if from_log * 2 > iv.pixels.len() {
+            let view = reader.block(b)?;
+            let first = reader.blocks()[b].first_pixel;
+            return Ok(super::eval_block(
+                &view,
+                matches,
+                first,
+                slices,
+                opts.normalise,
+            ));
+        }
         match &iv.nodes {
             NodeColumn::U16(ks) => indexed_block(
                 reader,

@@ -167,6 +167,11 @@ pub struct IndexHeader {
 }
 
 impl IndexHeader {
+    /// See [`IndexReader::is_useful`].
+    pub fn header_is_useful(&self) -> bool {
+        self.records.saturating_mul(2) <= self.entries + self.nonfinite
+    }
+
     fn encode(&self) -> Vec<u8> {
         bincode::serde::encode_to_vec(self, bincode::config::standard())
             .expect("an index header always encodes")
@@ -624,6 +629,13 @@ impl IndexReader {
 
     pub fn header(&self) -> &IndexHeader {
         &self.header
+    }
+
+    /// Whether reading this index is expected to be faster than the log: it holds at most
+    /// half as many records as the log has entries (a log whose pixels share few prefixes,
+    /// e.g. every entry starting with a different first event, gains nothing from it).
+    pub fn is_useful(&self) -> bool {
+        self.header.header_is_useful()
     }
 
     pub fn keys(&self) -> &IndexKeys {
