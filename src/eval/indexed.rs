@@ -19,8 +19,8 @@ use crate::log::{LogError, LogReader};
 use crate::lpe::LpeSet;
 
 use super::{
-    BlockOut, BlockStats, EvalError, EvalOptions, Evaluation, IndexUse, NodeMatches, PixelPass,
-    for_bits, log_name, run_pass,
+    BlockOut, BlockStats, Column, EvalError, EvalOptions, Evaluation, IndexUse, NodeMatches, Ones,
+    PixelPass, log_name, run_pass,
 };
 
 /// Per key: the expressions that accept every node of the key (as a match table over keys),
@@ -88,74 +88,9 @@ fn log_pixel(
     let (s, e) = (span.start as usize, (span.start + span.len) as usize);
     let cs = pixel_colours(lv, s, e, buf);
     Some(match &lv.nodes {
-        NodeColumn::U16(n) => pass.accumulate(n.get(s..e)?, cs, st),
-        NodeColumn::U32(n) => pass.accumulate(n.get(s..e)?, cs, st),
+        NodeColumn::U16(n) => pass.accumulate(n.get(s..e)?, cs, Ones, st),
+        NodeColumn::U32(n) => pass.accumulate(n.get(s..e)?, cs, Ones, st),
     })
-}
-
-/// Adds one index pixel's records (every key decided) to the expressions' accumulators of
-/// `pass` — RGB and the number of log entries each record sums — and returns the beauty
-/// sum. A record holding a non-finite entry is skipped and counted, as the log's entry
-/// would be. Leaner than [`PixelPass::accumulate`]: index pixels hold a few records.
-fn key_pixel<K: Copy + Into<u32>>(
-    pass: &mut PixelPass<'_>,
-    ks: &[K],
-    cs: &[[f32; 3]],
-    ns: &[u32],
-    st: &mut BlockStats,
-) -> [f64; 4] {
-    let m = pass.m;
-    let sc = &mut pass.sc;
-    let mut beauty = [0.0f64; 4];
-    for ((&k, c), &n) in ks.iter().zip(cs).zip(ns) {
-        let n = f64::from(n);
-        let v = [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])];
-        beauty = [
-            beauty[0] + v[0],
-            beauty[1] + v[1],
-            beauty[2] + v[2],
-            beauty[3] + n,
-        ];
-        let row = m.row(k.into() as usize);
-        for (e, r) in sc.emask.iter_mut().zip(row) {
-            *e |= r;
-        }
-        for_bits(row, |e| {
-            if let Some(a) = sc.acc.get_mut(e) {
-                *a = [a[0] + v[0], a[1] + v[1], a[2] + v[2], a[3] + n];
-            }
-        });
-    }
-    st.all_entries += beauty[3] as u64;
-    if !beauty[..3].iter().all(|v| v.is_finite()) {
-        // A record holds a NaN or infinite entry: redo the pixel, skipping such records.
-        for_bits(&sc.emask, |e| sc.acc[e] = [0.0; 4]);
-        beauty = [0.0; 4];
-        for ((&k, c), &n) in ks.iter().zip(cs).zip(ns) {
-            let finite = c.iter().all(|v| v.is_finite());
-            let n64 = f64::from(n);
-            if finite {
-                for l in 0..3 {
-                    beauty[l] += f64::from(c[l]);
-                }
-                beauty[3] += n64;
-            } else {
-                st.all_nonfinite += u64::from(n);
-            }
-            for_bits(m.row(k.into() as usize), |e| {
-                if finite {
-                    let a = &mut sc.acc[e];
-                    for l in 0..3 {
-                        a[l] += f64::from(c[l]);
-                    }
-                    a[3] += n64;
-                } else {
-                    st.nonfinite[e] += u64::from(n);
-                }
-            });
-        }
-    }
-    beauty
 }
 
 /// Pixels of index block `iv` that hold a key where some expression is not decided.
@@ -240,7 +175,7 @@ fn indexed_block<K: Copy + Into<u32>>(
             pass.put(&mut out, local, beauty, scale, &mut st, true);
             st.pixels_from_log += 1;
         } else {
-            let beauty = key_pixel(&mut kpass, ks, cs, ns, &mut st);
+            let beauty = kpass.accumulate(ks, cs, Column(ns), &mut st);
             let scale = out.scale(span.samples, !ks.is_empty(), &mut st);
             kpass.put(&mut out, local, beauty, scale, &mut st, true);
             st.pixels_from_index += 1;

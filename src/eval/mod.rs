@@ -720,13 +720,50 @@ fn eval_block(
     }
 }
 
-/// Adds RGB and a count of 1.
+/// How many log entries each accumulated item stands for: 1 for a log's own entries, a
+/// column of counts for an index's records. Monomorphised, so the log's loops keep their
+/// constant 1.
+trait Counts: Copy {
+    fn at(self, i: usize) -> f64;
+    /// The sum of the first `n`.
+    fn total(self, n: usize) -> u64;
+}
+
+/// Every item is one entry.
+#[derive(Clone, Copy)]
+struct Ones;
+
+impl Counts for Ones {
+    #[inline(always)]
+    fn at(self, _: usize) -> f64 {
+        1.0
+    }
+    fn total(self, n: usize) -> u64 {
+        n as u64
+    }
+}
+
+/// Item `i` stands for `column[i]` entries.
+#[derive(Clone, Copy)]
+struct Column<'a>(&'a [u32]);
+
+impl Counts for Column<'_> {
+    #[inline(always)]
+    fn at(self, i: usize) -> f64 {
+        f64::from(self.0.get(i).copied().unwrap_or(0))
+    }
+    fn total(self, n: usize) -> u64 {
+        self.0.iter().take(n).map(|&c| u64::from(c)).sum()
+    }
+}
+
+/// Adds RGB and a count of `w`.
 #[inline(always)]
-fn add4(a: &mut [f64; 4], c: &[f32; 3]) {
+fn add4(a: &mut [f64; 4], c: &[f32; 3], w: f64) {
     a[0] += f64::from(c[0]);
     a[1] += f64::from(c[1]);
     a[2] += f64::from(c[2]);
-    a[3] += 1.0;
+    a[3] += w;
 }
 
 #[inline(always)]
@@ -754,13 +791,14 @@ fn for_bits(words: &[u64], mut f: impl FnMut(usize)) {
 fn add_entry<N: Copy + Into<u32>>(
     n: N,
     c: &[f32; 3],
+    w: f64,
     bank: usize,
     class: &[u16],
     sums: &mut [[f64; 4]],
 ) -> usize {
     let cl = class.get(n.into() as usize).copied().unwrap_or(0) as usize;
     if let Some(s) = sums.get_mut(cl * BANKS + bank) {
-        add4(s, c);
+        add4(s, c, w);
     }
     cl
 }
@@ -768,37 +806,42 @@ fn add_entry<N: Copy + Into<u32>>(
 /// The per-entry loop for at most 64 classes: returns the mask of classes present. Kept
 /// out of line so its few registers are not spilled by the per-pixel code around it.
 #[inline(never)]
-fn accumulate_small<N: Copy + Into<u32>>(
+fn accumulate_small<N: Copy + Into<u32>, C: Counts>(
     ns: &[N],
     cs: &[[f32; 3]],
+    counts: C,
     class: &[u16],
     sums: &mut [[f64; 4]],
 ) -> u64 {
     let mut touched = 0u64;
     let (n4, c4) = (ns.chunks_exact(BANKS), cs.chunks_exact(BANKS));
     let (nr, cr) = (n4.remainder(), c4.remainder());
-    for (n, c) in n4.zip(c4) {
+    let base = ns.len() - nr.len();
+    for (j, (n, c)) in n4.zip(c4).enumerate() {
         for b in 0..BANKS {
-            touched |= 1u64 << (add_entry(n[b], &c[b], b, class, sums) & 63);
+            let w = counts.at(j * BANKS + b);
+            touched |= 1u64 << (add_entry(n[b], &c[b], w, b, class, sums) & 63);
         }
     }
     for (b, (n, c)) in nr.iter().zip(cr).enumerate() {
-        touched |= 1u64 << (add_entry(*n, c, b, class, sums) & 63);
+        let w = counts.at(base + b);
+        touched |= 1u64 << (add_entry(*n, c, w, b, class, sums) & 63);
     }
     touched
 }
 
 /// The per-entry loop for more than 64 classes: flags the classes present in `seen`.
 #[inline(never)]
-fn accumulate_flagged<N: Copy + Into<u32>>(
+fn accumulate_flagged<N: Copy + Into<u32>, C: Counts>(
     ns: &[N],
     cs: &[[f32; 3]],
+    counts: C,
     class: &[u16],
     sums: &mut [[f64; 4]],
     seen: &mut [bool],
 ) {
     for (i, (n, c)) in ns.iter().zip(cs).enumerate() {
-        let cl = add_entry(*n, c, i % BANKS, class, sums);
+        let cl = add_entry(*n, c, counts.at(i), i % BANKS, class, sums);
         if let Some(f) = seen.get_mut(cl) {
             *f = true;
         }
@@ -814,36 +857,39 @@ const DIRECT_MAX: usize = 4;
 /// in registers. Writes the sums into `acc[..K]` and returns the mask of expressions
 /// touched.
 #[inline(never)]
-fn direct_pixel<const K: usize, N: Copy + Into<u32>>(
+fn direct_pixel<const K: usize, N: Copy + Into<u32>, C: Counts>(
     ns: &[N],
     cs: &[[f32; 3]],
+    counts: C,
     bits: &[u64],
     beauty: &mut [f64; 4],
     acc: &mut [[f64; 4]],
 ) -> u64 {
-    let mut a = [[0.0f64; 3]; K];
-    let mut count = [0u64; K];
-    let mut b = [0.0f64; 3];
+    let mut a = [[0.0f64; 4]; K];
+    let mut b = [0.0f64; 4];
     let mut any = 0u64;
-    for (n, c) in ns.iter().zip(cs) {
+    for (i, (n, c)) in ns.iter().zip(cs).enumerate() {
         let m = bits.get((*n).into() as usize).copied().unwrap_or(0);
         any |= m;
-        let v = [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])];
-        for l in 0..3 {
+        let v = [
+            f64::from(c[0]),
+            f64::from(c[1]),
+            f64::from(c[2]),
+            counts.at(i),
+        ];
+        for l in 0..4 {
             b[l] += v[l];
         }
         for e in 0..K {
-            let bit = (m >> e) & 1;
-            count[e] += bit;
-            let mask = 0u64.wrapping_sub(bit);
-            for l in 0..3 {
+            let mask = 0u64.wrapping_sub((m >> e) & 1);
+            for l in 0..4 {
                 a[e][l] += f64::from_bits(v[l].to_bits() & mask);
             }
         }
     }
-    *beauty = [b[0], b[1], b[2], ns.len() as f64];
-    for ((dst, src), n) in acc.iter_mut().zip(a).zip(count) {
-        *dst = [src[0], src[1], src[2], n as f64];
+    *beauty = b;
+    for (dst, src) in acc.iter_mut().zip(a) {
+        *dst = src;
     }
     any & ((1u64 << K) - 1)
 }
@@ -973,23 +1019,24 @@ impl<'m> PixelPass<'m> {
     /// Adds one pixel's entries (ids `ns` into the table, colours `cs`) to the expressions'
     /// accumulators and returns the beauty sum (RGB, count). Non-finite entries are skipped
     /// and counted in `st`; `st.all_entries` counts every entry.
-    fn accumulate<N: Copy + Into<u32>>(
+    fn accumulate<N: Copy + Into<u32>, C: Counts>(
         &mut self,
         ns: &[N],
         cs: &[[f32; 3]],
+        counts: C,
         st: &mut BlockStats,
     ) -> [f64; 4] {
         let m = self.m;
         let sc = &mut self.sc;
-        st.all_entries += ns.len() as u64;
+        st.all_entries += counts.total(ns.len());
         let mut beauty = [0.0f64; 4];
         if self.direct > 0 {
             // At most 4 expressions: accumulate in registers, each entry masked by its bits.
             let row = match self.direct {
-                1 => direct_pixel::<1, N>(ns, cs, &m.bits, &mut beauty, &mut sc.acc),
-                2 => direct_pixel::<2, N>(ns, cs, &m.bits, &mut beauty, &mut sc.acc),
-                3 => direct_pixel::<3, N>(ns, cs, &m.bits, &mut beauty, &mut sc.acc),
-                _ => direct_pixel::<4, N>(ns, cs, &m.bits, &mut beauty, &mut sc.acc),
+                1 => direct_pixel::<1, N, C>(ns, cs, counts, &m.bits, &mut beauty, &mut sc.acc),
+                2 => direct_pixel::<2, N, C>(ns, cs, counts, &m.bits, &mut beauty, &mut sc.acc),
+                3 => direct_pixel::<3, N, C>(ns, cs, counts, &m.bits, &mut beauty, &mut sc.acc),
+                _ => direct_pixel::<4, N, C>(ns, cs, counts, &m.bits, &mut beauty, &mut sc.acc),
             };
             if let Some(e) = sc.emask.first_mut() {
                 *e = row;
@@ -997,7 +1044,7 @@ impl<'m> PixelPass<'m> {
         } else if m.use_classes && self.small_classes {
             // Branch-free per entry: one 4-wide add into the entry's class (bank i % 4);
             // the classes present are a bit mask in a register.
-            let mut touched = accumulate_small(ns, cs, &m.class, &mut sc.sums);
+            let mut touched = accumulate_small(ns, cs, counts, &m.class, &mut sc.sums);
             while touched != 0 {
                 let cl = touched.trailing_zeros() as usize;
                 touched &= touched - 1;
@@ -1006,7 +1053,7 @@ impl<'m> PixelPass<'m> {
         } else if m.use_classes {
             // As above, with a flag per class; a second pass over the (cached) entries
             // finds the classes present.
-            accumulate_flagged(ns, cs, &m.class, &mut sc.sums, &mut sc.seen);
+            accumulate_flagged(ns, cs, counts, &m.class, &mut sc.sums, &mut sc.seen);
             for n in ns {
                 let cl = m.class.get((*n).into() as usize).copied().unwrap_or(0) as usize;
                 if sc.seen.get(cl).copied().unwrap_or(false) {
@@ -1015,25 +1062,27 @@ impl<'m> PixelPass<'m> {
                 }
             }
         } else {
-            for (n, c) in ns.iter().zip(cs) {
-                add4(&mut beauty, c);
+            for (i, (n, c)) in ns.iter().zip(cs).enumerate() {
+                let w = counts.at(i);
+                add4(&mut beauty, c, w);
                 let row = m.row((*n).into() as usize);
                 for (e, r) in sc.emask.iter_mut().zip(row) {
                     *e |= r;
                 }
-                for_bits(row, |e| add4(&mut sc.acc[e], c));
+                for_bits(row, |e| add4(&mut sc.acc[e], c, w));
             }
         }
         if !beauty[..3].iter().all(|v| v.is_finite()) {
             // Some entry is NaN or infinite: redo the pixel entry by entry, skipping them.
             for_bits(&sc.emask, |e| sc.acc[e] = [0.0; 4]);
             beauty = [0.0; 4];
-            for (n, c) in ns.iter().zip(cs) {
+            for (i, (n, c)) in ns.iter().zip(cs).enumerate() {
                 let finite = c.iter().all(|v| v.is_finite());
+                let w = counts.at(i);
                 if finite {
-                    add4(&mut beauty, c);
+                    add4(&mut beauty, c, w);
                 } else {
-                    st.all_nonfinite += 1;
+                    st.all_nonfinite += w as u64;
                 }
                 let row = m.row((*n).into() as usize);
                 for (e, r) in sc.emask.iter_mut().zip(row) {
@@ -1041,9 +1090,9 @@ impl<'m> PixelPass<'m> {
                 }
                 for_bits(row, |e| {
                     if finite {
-                        add4(&mut sc.acc[e], c);
+                        add4(&mut sc.acc[e], c, w);
                     } else {
-                        st.nonfinite[e] += 1;
+                        st.nonfinite[e] += w as u64;
                     }
                 });
             }
@@ -1124,7 +1173,7 @@ fn run_block<N: Copy + Into<u32>>(
         let Some(local) = out.local(span.pixel.0) else {
             continue;
         };
-        let beauty = pass.accumulate(ns, cs, &mut st);
+        let beauty = pass.accumulate(ns, cs, Ones, &mut st);
         let scale = out.scale(span.samples, !ns.is_empty(), &mut st);
         pass.put(&mut out, local, beauty, scale, &mut st, true);
     }
