@@ -880,10 +880,10 @@ fn direct_pixel<const K: usize, N: Copy + Into<u32>, C: Counts>(
         for l in 0..4 {
             b[l] += v[l];
         }
-        for e in 0..K {
+        for (e, ae) in a.iter_mut().enumerate() {
             let mask = 0u64.wrapping_sub((m >> e) & 1);
             for l in 0..4 {
-                a[e][l] += f64::from_bits(v[l].to_bits() & mask);
+                ae[l] += f64::from_bits(v[l].to_bits() & mask);
             }
         }
     }
