@@ -271,3 +271,57 @@ fn a_stale_or_damaged_index_is_refused_naming_the_file() {
     // Depth out of range.
     assert!(build_index(&r2, 0, &ix_path, &|_| {}).is_err());
 }
+
+#[test]
+fn corrupt_index_bytes_never_panic_and_never_change_results_silently() {
+    let dir = TempDir::new("ix-fuzz");
+    let p = dir.path("r.plog");
+    let mut t = random_log(5, 4, 9, 21);
+    t.spp = 2;
+    t.write(&p);
+    let r = LogReader::open(&p).unwrap();
+    let ix_path = sidecar_path(&p);
+    build_index(&r, 2, &ix_path, &|_| {}).unwrap();
+    let good = std::fs::read(&ix_path).unwrap();
+    let specs = random_specs();
+    let set = compile(&r, &specs);
+    let m = NodeMatches::build(&set, r.trie());
+    let reference = eval::evaluate(&r, &set, &EvalOptions::default()).unwrap();
+    let mut state = 0x9E37_79B9_7F4A_7C15u64;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    };
+    let mut refused = 0;
+    for _ in 0..300 {
+        let mut bytes = good.clone();
+        let at = (next() % bytes.len() as u64) as usize;
+        let bit = 1u8 << (next() % 8);
+        bytes[at] ^= bit;
+        std::fs::write(&ix_path, &bytes).unwrap();
+        let Ok(ix) = IndexReader::open(&ix_path, &r) else {
+            refused += 1;
+            continue;
+        };
+        match eval::evaluate_indexed(&r, &ix, &set, &m, &EvalOptions::default()) {
+            Err(_) => refused += 1,
+            // A flip the format does not cover (padding) must not change any result.
+            Ok(ev) => {
+                for (a, b) in reference.layers.iter().zip(&ev.layers) {
+                    for (x, y) in a.pixels.iter().zip(&b.pixels) {
+                        for c in 0..3 {
+                            assert!(
+                                (x[c] - y[c]).abs() <= 1e-6 * x[c].abs().max(y[c].abs()),
+                                "byte {at} bit {bit}: {} changed silently",
+                                a.name
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+    assert!(refused > 200, "only {refused} of 300 flips were refused");
+}
