@@ -6,7 +6,7 @@
 
 mod eval_support;
 
-use eval_support::{TempDir, TestLog, random_log};
+use eval_support::{TempDir, TestLog, compile, random_log, spec};
 use pathlog::eval::spec::{ExprList, LpeFile, split_name};
 use pathlog::eval::{
     self, EvalError, EvalOptions, Evaluation, InnerLoop, NodeMatches, Normalise, PixelRect,
@@ -15,23 +15,7 @@ use pathlog::eval::{
 use pathlog::event::EventString;
 use pathlog::image::{self, Compression, ExrOptions, Layer};
 use pathlog::log::{BlockCodec, ColourCodec, LogReader, NodeId, WriterOptions};
-use pathlog::lpe::{CompileOptions, Dialect, LpeSet, LpeSpec};
-
-fn spec(name: &str, expr: &str, lights: Option<&[&str]>) -> LpeSpec {
-    LpeSpec {
-        name: name.into(),
-        expr: pathlog::lpe::parse::parse(expr, Dialect::VRay)
-            .expect("a valid test expression")
-            .expr,
-        lights: lights.map(|l| l.iter().map(|s| s.to_string()).collect()),
-    }
-}
-
-fn compile(reader: &LogReader, specs: &[LpeSpec]) -> LpeSet {
-    LpeSet::compile(specs, reader.alphabet(), &CompileOptions::default())
-        .expect("compiles")
-        .set
-}
+use pathlog::lpe::{Dialect, LpeSpec};
 
 fn run(reader: &LogReader, specs: &[LpeSpec], normalise: Normalise) -> Evaluation {
     let set = compile(reader, specs);

@@ -8,27 +8,11 @@
 
 mod eval_support;
 
-use eval_support::{TempDir, TestLog, random_log};
+use eval_support::{TempDir, TestLog, compile, random_log, spec};
 use pathlog::eval::{self, EvalError, EvalOptions, Evaluation, NodeMatches, Normalise};
 use pathlog::log::index::{IndexReader, build_index, sidecar_path};
 use pathlog::log::{LogErrorKind, LogReader};
-use pathlog::lpe::{CompileOptions, Dialect, LpeSet, LpeSpec};
-
-fn spec(name: &str, expr: &str, lights: Option<&[&str]>) -> LpeSpec {
-    LpeSpec {
-        name: name.into(),
-        expr: pathlog::lpe::parse::parse(expr, Dialect::VRay)
-            .expect("a valid test expression")
-            .expr,
-        lights: lights.map(|l| l.iter().map(|s| s.to_string()).collect()),
-    }
-}
-
-fn compile(reader: &LogReader, specs: &[LpeSpec]) -> LpeSet {
-    LpeSet::compile(specs, reader.alphabet(), &CompileOptions::default())
-        .expect("compiles")
-        .set
-}
+use pathlog::lpe::LpeSpec;
 
 fn opts(normalise: Normalise) -> EvalOptions {
     EvalOptions {

@@ -20,7 +20,7 @@ use crate::lpe::LpeSet;
 
 use super::{
     BlockOut, BlockStats, Column, EvalError, EvalOptions, Evaluation, IndexUse, NodeMatches, Ones,
-    PixelPass, log_name, run_pass,
+    PixelPass, check_inputs, log_name, run_pass,
 };
 
 /// Per key: the expressions that accept every node of the key (as a match table over keys),
@@ -198,16 +198,8 @@ pub fn evaluate_indexed(
     matches: &NodeMatches,
     opts: &EvalOptions,
 ) -> Result<Evaluation, EvalError> {
+    check_inputs(reader, set, matches, opts)?;
     let log = log_name(reader);
-    if reader.is_salvaged() && !opts.allow_salvaged {
-        return Err(EvalError::Salvaged { log });
-    }
-    if matches.nodes() != reader.trie().len() || matches.exprs() != set.len() {
-        return Err(EvalError::Usage {
-            log,
-            detail: "the node match table was built for another trie or set".into(),
-        });
-    }
     if index.keys().of_nodes().len() != reader.trie().len()
         || index.blocks().len() != reader.blocks().len()
     {

@@ -483,13 +483,14 @@ pub fn evaluate(
     evaluate_with(reader, set, &matches, opts)
 }
 
-/// [`evaluate`] with a prebuilt node table (for benchmarks and repeated evaluation).
-pub fn evaluate_with(
+/// Refuses a salvaged reader without the opt-in, and a node table built for another trie
+/// or set.
+fn check_inputs(
     reader: &LogReader,
     set: &LpeSet,
     matches: &NodeMatches,
     opts: &EvalOptions,
-) -> Result<Evaluation, EvalError> {
+) -> Result<(), EvalError> {
     let log = log_name(reader);
     if reader.is_salvaged() && !opts.allow_salvaged {
         return Err(EvalError::Salvaged { log });
@@ -500,6 +501,17 @@ pub fn evaluate_with(
             detail: "the node match table was built for another trie or set".into(),
         });
     }
+    Ok(())
+}
+
+/// [`evaluate`] with a prebuilt node table (for benchmarks and repeated evaluation).
+pub fn evaluate_with(
+    reader: &LogReader,
+    set: &LpeSet,
+    matches: &NodeMatches,
+    opts: &EvalOptions,
+) -> Result<Evaluation, EvalError> {
+    check_inputs(reader, set, matches, opts)?;
     let flat = |b: usize, slices: &mut [&mut [[f32; 3]]]| -> Result<BlockStats, LogError> {
         let view = reader.block(b)?;
         let first = reader.blocks()[b].first_pixel;

@@ -7,7 +7,26 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use pathlog::event::{
     Alphabet, Event, EventString, EventType, LightId, MaterialId, ObjectId, Scatter,
 };
-use pathlog::log::{LogWriter, PixelId, RenderInfo, WriterOptions};
+use pathlog::log::{LogReader, LogWriter, PixelId, RenderInfo, WriterOptions};
+use pathlog::lpe::{CompileOptions, Dialect, LpeSet, LpeSpec};
+
+/// A named V-Ray-dialect expression with an optional light set.
+pub fn spec(name: &str, expr: &str, lights: Option<&[&str]>) -> LpeSpec {
+    LpeSpec {
+        name: name.into(),
+        expr: pathlog::lpe::parse::parse(expr, Dialect::VRay)
+            .expect("a valid test expression")
+            .expr,
+        lights: lights.map(|l| l.iter().map(|s| s.to_string()).collect()),
+    }
+}
+
+/// `specs` compiled against the log's labels.
+pub fn compile(reader: &LogReader, specs: &[LpeSpec]) -> LpeSet {
+    LpeSet::compile(specs, reader.alphabet(), &CompileOptions::default())
+        .expect("compiles")
+        .set
+}
 
 /// A fresh folder, removed when dropped.
 pub struct TempDir(pub PathBuf);
