@@ -205,7 +205,7 @@ fn demo_renders_evaluates_and_suggests_a_next_command() {
 }
 
 #[test]
-fn render_index_builds_the_sidecar_that_eval_uses() {
+fn render_builds_the_index_that_eval_uses() {
     let d = dir("index");
     let log = d.join("c.plog");
     let out = pathlog(&[
@@ -219,7 +219,6 @@ fn render_index_builds_the_sidecar_that_eval_uses() {
         "16",
         "--height",
         "12",
-        "--index",
         "--json",
     ]);
     assert!(out.status.success(), "{}", text(&out.stderr));
@@ -250,7 +249,23 @@ fn render_index_builds_the_sidecar_that_eval_uses() {
         "{}",
         text(&e.stdout)
     );
-    // --index needs a log.
-    let bad = pathlog(&["render", &fixture("cbox.xml"), "--no-log", "--index"]);
+    // --no-index needs a log, and skips it.
+    let bad = pathlog(&["render", &fixture("cbox.xml"), "--no-log", "--no-index"]);
     assert_eq!(bad.status.code(), Some(2));
+    let log2 = d.join("c2.plog");
+    let out = pathlog(&[
+        "render",
+        &fixture("cbox.xml"),
+        "--out",
+        log2.to_str().unwrap(),
+        "--spp",
+        "1",
+        "--width",
+        "8",
+        "--height",
+        "8",
+        "--no-index",
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(log2.exists() && !d.join("c2.plog.pidx").exists());
 }

@@ -91,7 +91,7 @@ images, without re-rendering.\n\n\
 Every distinct path of a log is matched once (the path trie is walked parent before child), \
 then one parallel pass over the log's blocks adds each contribution to every expression it \
 matches, per pixel in f64, written as f32 (or f16 with --half). When the log has a \
-path-space index (LOG.pidx, made by `pathlog index` or `render --index`), the pass reads its \
+path-space index (LOG.pidx, made by `render` or `pathlog index`), the pass reads its \
 per-pixel sums instead wherever every expression is decided, and the log's entries only for \
 the other pixels: the same images, in a fraction of the time (--index). Pixel values are the mean \
 per sample (the sum divided by the pixel's sample count), as the renderer's own image; \

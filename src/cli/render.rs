@@ -76,10 +76,11 @@ pub struct RenderArgs {
     /// Render without writing a log.
     #[arg(long)]
     pub no_log: bool,
-    /// After writing the log, also build its path-space index (LOG.pidx at the default
-    /// prefix depth; see `pathlog index`), which `pathlog eval` then reads.
+    /// Do not build the log's path-space index. By default, after writing the log, render
+    /// builds LOG.pidx (the default prefix depth; see `pathlog index`), which `pathlog eval`
+    /// then reads: about 1–2 % of the render's time, 1–10 % of the log's size.
     #[arg(long, conflicts_with = "no_log")]
-    pub index: bool,
+    pub no_index: bool,
     /// Accumulate this expression (or preset) during the render into layer `name` of the
     /// beauty EXR; repeatable.
     #[arg(long, value_name = "EXPR[=name]")]
@@ -449,8 +450,8 @@ pub fn render_scene(a: &RenderArgs) -> Result<Rendered, Failure> {
 pub fn run_render(a: RenderArgs) -> Result<(), Failure> {
     let r = render_scene(&a)?;
     let o = &r.out;
-    let index = match (&o.log, a.index) {
-        (Some(l), true) => Some(build_log_index(&l.path)?),
+    let index = match (&o.log, a.no_index) {
+        (Some(l), false) => Some(build_log_index(&l.path)?),
         _ => None,
     };
     let m = mean(&o.beauty);
@@ -606,7 +607,7 @@ pub fn run_demo(a: DemoArgs) -> Result<(), Failure> {
         zstd: None,
         drop_invalid: false,
         no_log: false,
-        index: false,
+        no_index: true,
         reference_lpe: Vec::new(),
         width: Some(a.size),
         height: Some(a.size),
