@@ -1,7 +1,8 @@
 //! Evaluator benchmark (issue 5): one 1920×1080 log, measured in one run against the floor
 //! of a plain parallel memory scan of the same block bytes.
 //!
-//! Run: `cargo bench --bench eval -- --warm-up-time 1 --measurement-time 3`. The log is
+//! Run: `cargo bench --bench eval -- --warm-up-time 1 --measurement-time 3`, or with
+//! `PATHLOG_BENCH_LOG=frame.plog` to measure an existing log (a render) instead. The log is
 //! synthesised through the public writer API: a pool of distinct complete paths (1–5
 //! bounces over a Cornell-box-like alphabet, NEE to two lights, some O and B ends), and per
 //! pixel 10–30 of them (aggregated, so per-pixel entries are sorted by node id), all starting
@@ -218,7 +219,75 @@ fn memory_scan(data: &[u8]) -> u64 {
         .reduce(|| 0, u64::wrapping_add)
 }
 
+/// The same measurements on an existing log (`PATHLOG_BENCH_LOG=frame.plog`, e.g. a render
+/// of the Cornell box at 1920 × 1080): the floor, the flat pass and the pass from the log's
+/// index (built at the default depth if the log has none) for 1, 8 and 32 expressions.
+fn bench_log(c: &mut Criterion, path: &Path) {
+    let r = LogReader::open(path).expect("open PATHLOG_BENCH_LOG");
+    let entries = r.header().counts.entries;
+    let ix_path = pathlog::log::index::sidecar_path(path);
+    let ix = match pathlog::log::index::IndexReader::open(&ix_path, &r) {
+        Ok(ix) => ix,
+        Err(_) => {
+            let depth = pathlog::log::index::DEFAULT_DEPTH;
+            pathlog::log::index::build_index(&r, depth, &ix_path, &|_| {}).expect("index");
+            pathlog::log::index::IndexReader::open(&ix_path, &r).expect("index opens")
+        }
+    };
+    eprintln!(
+        "{}: {entries} entries, {} bytes; index depth {}, {} records, {} bytes",
+        path.display(),
+        r.file_len(),
+        ix.header().depth,
+        ix.header().records,
+        ix.file_len()
+    );
+    let file = std::fs::read(path).expect("read");
+    let first = r.blocks().first().map_or(0, |b| b.offset as usize);
+    let end = r.blocks().last().map_or(0, |b| (b.offset + b.len) as usize);
+    let bytes = &file[first..end];
+    let opts = EvalOptions {
+        beauty_image: false,
+        ..EvalOptions::default()
+    };
+    let mut g = c.benchmark_group("eval_log");
+    g.sample_size(10);
+    g.throughput(Throughput::Elements(entries));
+    g.bench_function("memory_scan_floor", |b| {
+        b.iter(|| black_box(memory_scan(bytes)))
+    });
+    for n in [1usize, 8, 32] {
+        let set = LpeSet::compile(&specs(n), r.alphabet(), &CompileOptions::default())
+            .expect("compiles")
+            .set;
+        let m = NodeMatches::build(&set, r.trie());
+        g.bench_function(format!("flat_{n}_expressions"), |b| {
+            b.iter(|| black_box(eval::evaluate_with(&r, &set, &m, &opts).expect("eval")))
+        });
+        let once = eval::evaluate_indexed(&r, &ix, &set, &m, &opts).expect("eval");
+        let u = once.index.as_ref().expect("index use");
+        eprintln!(
+            "indexed, {n} expressions: {} of {} pixels from the index",
+            u.pixels_from_index,
+            u.pixels_from_index + u.pixels_from_log
+        );
+        g.bench_function(format!("indexed_{n}_expressions"), |b| {
+            b.iter(|| black_box(eval::evaluate_indexed(&r, &ix, &set, &m, &opts).expect("eval")))
+        });
+        if n == 1 {
+            g.bench_function("node_table_1", |b| {
+                b.iter(|| black_box(NodeMatches::build(&set, r.trie())))
+            });
+        }
+    }
+    g.finish();
+}
+
 fn bench(c: &mut Criterion) {
+    if let Some(p) = std::env::var_os("PATHLOG_BENCH_LOG") {
+        bench_log(c, Path::new(&p));
+        return;
+    }
     let dir = std::env::temp_dir().join(format!("pathlog-eval-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let mut codecs = vec![BlockCodec::Raw];

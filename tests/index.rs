@@ -309,3 +309,39 @@ fn corrupt_index_bytes_never_panic_and_never_change_results_silently() {
     }
     assert!(refused > 200, "only {refused} of 300 flips were refused");
 }
+
+#[test]
+fn pixels_of_one_record_match_the_log_exactly() {
+    let dir = TempDir::new("ix-one");
+    let p = dir.path("one.plog");
+    let mut t = TestLog::new(4, 2, 3);
+    // One path per pixel (one record), a pixel with two paths under one key, an empty one.
+    t.add(0, 0, "C<RD'a'><L'k'>", [1.0, 2.0, 3.0])
+        .add(1, 0, "C<RD'a'><RD'a'><RD'a'><L'k'>", [0.125, 0.25, 0.5])
+        .add(2, 0, "C<RG'a'>B", [4.0, 4.0, 4.0])
+        .add(3, 0, "C<RD'a'><RD'a'><RG'a'><L'k'>", [0.5, 0.5, 0.5])
+        .add(3, 0, "C<RD'a'><RD'a'><RD'a'><L'k'>", [0.25, 0.25, 0.25])
+        .add(0, 1, "C<L'k'>", [8.0, 8.0, 8.0]);
+    t.write(&p);
+    let r = LogReader::open(&p).unwrap();
+    let specs = [
+        spec("direct", "C<RD>L", None),
+        spec("deep", "C<RD><RD>.+L", None),
+        spec("all", "C.*", None),
+        spec("none", "C<TS>.*", None),
+    ];
+    for normalise in [Normalise::MeanPerSample, Normalise::Sum] {
+        let (flat, ix) = both(&r, &p, &specs, 2, normalise);
+        assert_same(&flat, &ix, "one record");
+        for (a, b) in flat
+            .layers
+            .iter()
+            .chain([&flat.beauty])
+            .zip(ix.layers.iter().chain([&ix.beauty]))
+        {
+            assert_eq!(a.pixels, b.pixels, "{}: bit for bit", a.name);
+            assert_eq!(a.stats, b.stats, "{}", a.name);
+        }
+        assert_eq!(ix.index.as_ref().unwrap().pixels_from_log, 0);
+    }
+}

@@ -93,6 +93,46 @@ fn log_pixel(
     })
 }
 
+/// Writes a pixel holding one finite record `c` (summing `n` entries) of a key whose
+/// expressions are `row`: the value [`PixelPass::put`] would write, to the beauty and to each
+/// of those expressions, with the same figures.
+fn one_record(
+    out: &mut BlockOut<'_, '_>,
+    local: usize,
+    row: &[u64],
+    c: &[f32; 3],
+    n: u32,
+    scale: f64,
+    st: &mut BlockStats,
+) {
+    let v = [
+        f64::from(c[0]) * scale,
+        f64::from(c[1]) * scale,
+        f64::from(c[2]) * scale,
+    ];
+    let px = [v[0] as f32, v[1] as f32, v[2] as f32];
+    let l = super::luminance(v);
+    st.all_entries += u64::from(n);
+    let Some((beauty, layers)) = out.slices.split_last_mut() else {
+        return;
+    };
+    if let Some(p) = beauty.get_mut(local) {
+        *p = px;
+    }
+    st.beauty_energy += l;
+    super::for_bits(row, |e| {
+        if let Some(p) = layers.get_mut(e).and_then(|s| s.get_mut(local)) {
+            *p = px;
+        }
+        if let Some(x) = st.energy.get_mut(e) {
+            *x += l;
+        }
+        if let Some(x) = st.entries.get_mut(e) {
+            *x += u64::from(n);
+        }
+    });
+}
+
 /// Pixels of index block `iv` that hold a key where some expression is not decided.
 fn undecided_pixels<K: Copy + Into<u32>>(
     iv: &BlockView<'_>,
@@ -175,10 +215,30 @@ fn indexed_block<K: Copy + Into<u32>>(
             pass.put(&mut out, local, beauty, scale, &mut st, true);
             st.pixels_from_log += 1;
         } else {
-            let beauty = kpass.accumulate(ks, cs, Column(ns), &mut st);
-            let scale = out.scale(span.samples, !ks.is_empty(), &mut st);
-            kpass.put(&mut out, local, beauty, scale, &mut st, true);
             st.pixels_from_index += 1;
+            match (ks, cs, ns) {
+                // Nothing reached the pixel: every image stays 0.
+                ([], _, _) => {}
+                // The common case of a decided index: one finite record. The same
+                // arithmetic as the general path, without its per-pixel machinery.
+                ([k], [c], [n]) if c.iter().all(|v| v.is_finite()) => {
+                    let scale = out.scale(span.samples, true, &mut st);
+                    one_record(
+                        &mut out,
+                        local,
+                        key_m.row((*k).into() as usize),
+                        c,
+                        *n,
+                        scale,
+                        &mut st,
+                    );
+                }
+                _ => {
+                    let beauty = kpass.accumulate(ks, cs, Column(ns), &mut st);
+                    let scale = out.scale(span.samples, true, &mut st);
+                    kpass.put(&mut out, local, beauty, scale, &mut st, true);
+                }
+            }
         }
     }
     Ok(st)
