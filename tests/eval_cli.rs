@@ -439,30 +439,33 @@ fn independent_readers_see_the_layers() {
 }
 
 /// A log whose pixels, as in a render, each see one object first and then bounce around:
-/// paths 1–5 events long, to lights key/fill, sometimes to the background.
+/// 24 distinct paths per pixel of 3–5 scattering events, to lights key/fill, sometimes to
+/// the background — so a pixel's entries share a few keys.
 fn coherent_log(w: u32, h: u32, seed: u32) -> TestLog {
     let objects = ["floor", "wall", "box"];
     let mut t = TestLog::new(w, h, 4);
     for y in 0..h {
         for x in 0..w {
             let first = objects[((x / 3 + y / 2) % 3) as usize];
-            for k in 0..12u32 {
-                let r = (x * 7 + y * 13 + k * 5 + seed * 11) % 17;
+            for k in 0..24u32 {
                 let mut p = format!("C<RD'{first}'>");
-                for b in 0..(r % 4) {
-                    let kind = if (r + b).is_multiple_of(3) {
-                        "RG"
-                    } else {
-                        "RD"
-                    };
-                    p.push_str(&format!("<{kind}'{}'>", objects[((r + b) % 3) as usize]));
+                // Distinct middles: k's base-6 digits pick (kind, object) per bounce.
+                let mut code = k + 1;
+                for b in 0..(2 + (k + seed) % 3) {
+                    let d = code % 6;
+                    code /= 6;
+                    let kind = if d % 2 == 0 { "RD" } else { "RG" };
+                    p.push_str(&format!(
+                        "<{kind}'{}'>",
+                        objects[((d / 2 + b) % 3) as usize]
+                    ));
                 }
-                p.push_str(match r % 5 {
+                p.push_str(match (k + x + seed) % 7 {
                     0 => "B",
-                    1 | 2 => "<L'fill'>",
+                    1 | 2 | 3 => "<L'fill'>",
                     _ => "<L'key'>",
                 });
-                let v = (r + 1) as f32 / 32.0;
+                let v = ((k * 7 + x + y + seed) % 17 + 1) as f32 / 32.0;
                 t.add(x, y, &p, [v, v * 0.5, v * 0.25]);
             }
         }

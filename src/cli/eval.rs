@@ -164,7 +164,7 @@ pub struct EvalArgs {
     jobs: Option<usize>,
     /// Use the log's path-space index (`LOG.pidx`, made by `render` or `pathlog index`):
     /// `auto` uses it when present, valid and expected to be faster (a stale or damaged one
-    /// is warned about and ignored; one with more than half as many records as the log has
+    /// is warned about and ignored; one with more than a quarter as many records as the log has
     /// entries is ignored with a note), `off` never, `require` always and fails without a
     /// valid one. Results are the same either way.
     #[arg(long, value_enum, default_value = "auto", value_name = "MODE")]

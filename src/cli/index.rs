@@ -161,11 +161,11 @@ pub fn run_index(a: IndexArgs) -> Result<(), Failure> {
                         row.ratio_to_log * 100.0,
                         row.seconds
                     );
-                    if row.records.saturating_mul(2) > row.entries {
+                    if row.records.saturating_mul(4) > row.entries {
                         eprintln!(
-                            "warning: {}: the index holds more than half as many records as \
-                             the log has entries, so it will not make eval faster (eval ignores \
-                             it unless --index require); a smaller --depth merges more",
+                            "warning: {}: the index holds more than a quarter as many records \
+                             as the log has entries, so it will not make eval faster (eval \
+                             ignores it unless --index require); a smaller --depth merges more",
                             row.index.as_deref().unwrap_or("")
                         );
                     }

@@ -169,7 +169,7 @@ pub struct IndexHeader {
 impl IndexHeader {
     /// See [`IndexReader::is_useful`].
     pub fn header_is_useful(&self) -> bool {
-        self.records.saturating_mul(2) <= self.entries + self.nonfinite
+        self.records.saturating_mul(4) <= self.entries + self.nonfinite
     }
 
     fn encode(&self) -> Vec<u8> {
@@ -631,9 +631,11 @@ impl IndexReader {
         &self.header
     }
 
-    /// Whether reading this index is expected to be faster than the log: it holds at most
-    /// half as many records as the log has entries (a log whose pixels share few prefixes,
-    /// e.g. every entry starting with a different first event, gains nothing from it).
+    /// Whether reading this index is expected to be faster than the log: it holds at most a
+    /// quarter as many records as the log has entries. (Measured: a render of the Cornell box
+    /// has 0.08 records per entry and evaluates 1.7–2.5× faster from its index; a synthetic
+    /// log whose pixels start their paths with many different events, 0.48 per entry, was
+    /// slower from its index than from the log.)
     pub fn is_useful(&self) -> bool {
         self.header.header_is_useful()
     }
