@@ -462,7 +462,7 @@ fn coherent_log(w: u32, h: u32, seed: u32) -> TestLog {
                 }
                 p.push_str(match (k + x + seed) % 7 {
                     0 => "B",
-                    1 | 2 | 3 => "<L'fill'>",
+                    1..=3 => "<L'fill'>",
                     _ => "<L'key'>",
                 });
                 let v = ((k * 7 + x + y + seed) % 17 + 1) as f32 / 32.0;
