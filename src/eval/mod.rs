@@ -309,7 +309,7 @@ impl NodeMatches {
 /// Groups nodes by equal bit rows; class 0 is the empty set. Gives up (all nodes in class
 /// 0, `false`) past [`MAX_CLASSES`].
 fn classes(bits: &[u64], words: usize, n: usize) -> (Vec<u16>, Vec<u64>, bool) {
-    let mut index: std::collections::HashMap<&[u64], u16> = std::collections::HashMap::new();
+    let mut index: rustc_hash::FxHashMap<&[u64], u16> = rustc_hash::FxHashMap::default();
     let empty = vec![0u64; words];
     let mut class_bits = empty.clone();
     let mut class = vec![0u16; n];
