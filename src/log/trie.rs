@@ -9,7 +9,6 @@
 //! thread count — and every subtree (every set of paths sharing a prefix) is one contiguous
 //! id range `node..subtree_end(node)`.
 
-use std::hash::BuildHasher;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU32, Ordering};
 
@@ -32,6 +31,12 @@ impl NodeId {
 }
 
 const SHARDS: usize = 16;
+
+/// An event interned by one [`TrieBuilder`] ([`TrieBuilder::intern`]): a small id that
+/// stands for one distinct [`Event`] in that builder, so a renderer can look children up by
+/// (node, key) without hashing or comparing whole events.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct EventKey(pub u32);
 
 /// A per-thread cache of trie lookups for [`TrieBuilder::child_cached`]. It holds at most
 /// `capacity` entries (cleared when full), so its memory stays bounded.
@@ -57,21 +62,32 @@ impl Default for TrieCache {
     }
 }
 
-/// Builds the trie concurrently: any number of threads call [`TrieBuilder::child`].
+/// Builds the trie concurrently: any number of threads call [`TrieBuilder::child`] (or
+/// [`TrieBuilder::intern`] once per distinct event and then [`TrieBuilder::child_key`]).
 pub struct TrieBuilder {
     shards: Vec<Mutex<Shard>>,
     /// Number of nodes handed out, the root included: the next id.
     len: AtomicU32,
-    hasher: rustc_hash::FxBuildHasher,
+    events: Mutex<EventTable>,
+    /// `events.len()`, readable without its lock (checks keys given to `child_key`).
+    n_events: AtomicU32,
 }
 
-/// The nodes whose (parent, event) hash to one shard: ids are drawn from the shared counter
-/// under the shard's lock, so one lock covers a lookup and a creation.
+/// The distinct events seen so far; an [`EventKey`] indexes `events`.
+#[derive(Default)]
+struct EventTable {
+    keys: rustc_hash::FxHashMap<Event, u32>,
+    events: Vec<Event>,
+}
+
+/// The nodes whose (parent, event key) hash to one shard: ids are drawn from the shared
+/// counter under the shard's lock, so one lock covers a lookup and a creation.
 #[derive(Default)]
 struct Shard {
-    map: rustc_hash::FxHashMap<(u32, Event), u32>,
-    /// (id, parent, event) of the nodes this shard created.
-    created: Vec<(u32, u32, Event)>,
+    /// `parent << 32 | event key` → node.
+    map: rustc_hash::FxHashMap<u64, u32>,
+    /// (id, parent, event key) of the nodes this shard created.
+    created: Vec<(u32, u32, u32)>,
 }
 
 impl Default for TrieBuilder {
@@ -93,22 +109,51 @@ impl TrieBuilder {
                 .map(|_| Mutex::new(Default::default()))
                 .collect(),
             len: AtomicU32::new(1),
-            hasher: Default::default(),
+            events: Mutex::new(EventTable::default()),
+            n_events: AtomicU32::new(0),
         }
+    }
+
+    /// The key of `event` in this builder, the same for every call with an equal event.
+    /// Thread-safe; meant to be called once per distinct event (it takes a shared lock).
+    pub fn intern(&self, event: Event) -> EventKey {
+        let mut table = lock(&self.events);
+        let EventTable { keys, events } = &mut *table;
+        let key = *keys.entry(event).or_insert_with(|| {
+            let k = u32::try_from(events.len()).expect("fewer than 2^32 distinct events");
+            events.push(event);
+            self.n_events.store(k + 1, Ordering::Release);
+            k
+        });
+        EventKey(key)
     }
 
     /// The child of `parent` by `event`, created if new. Thread-safe.
     pub fn child(&self, parent: NodeId, event: Event) -> NodeId {
-        let key = (parent.0, event);
-        // The high bits of Fx hashes are the well-mixed ones.
-        let shard = &self.shards[(self.hasher.hash_one(key) >> 60) as usize % SHARDS];
+        self.child_key(parent, self.intern(event))
+    }
+
+    /// The child of `parent` by the event whose key is `key` (from this builder's
+    /// [`TrieBuilder::intern`]), created if new. Thread-safe.
+    ///
+    /// # Panics
+    /// If `key` was not made by this builder.
+    pub fn child_key(&self, parent: NodeId, key: EventKey) -> NodeId {
+        let tag = u64::from(parent.0) << 32 | u64::from(key.0);
+        // Fibonacci hashing's high bits pick the shard; the shard's map hashes the tag again.
+        let shard = &self.shards[(tag.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 60) as usize];
         let mut guard = lock(shard);
         let Shard { map, created } = &mut *guard;
         // One probe for both the lookup and the insertion of a new node.
-        let id = *map.entry(key).or_insert_with(|| {
+        let id = *map.entry(tag).or_insert_with(|| {
+            assert!(
+                key.0 < self.n_events.load(Ordering::Acquire),
+                "event key {} was not made by this trie builder",
+                key.0
+            );
             let id = self.len.fetch_add(1, Ordering::Relaxed);
             assert!(id != u32::MAX, "more than 2^32 trie nodes");
-            created.push((id, parent.0, event));
+            created.push((id, parent.0, key.0));
             id
         });
         NodeId(id)
@@ -148,11 +193,20 @@ impl TrieBuilder {
     /// trie and the map from builder ids to final ids.
     pub fn finish(self) -> (PathTrie, Vec<u32>) {
         let n = self.len.into_inner() as usize;
-        let mut nodes = vec![(u32::MAX, Event::camera()); n];
+        let table = self.events.into_inner().unwrap_or_else(|e| e.into_inner());
+        // Each key's rank in event order: siblings sorted by rank are sorted by event.
+        let mut by_event: Vec<u32> = (0..table.events.len() as u32).collect();
+        by_event.sort_unstable_by_key(|&k| table.events[k as usize]);
+        let mut rank = vec![0u32; table.events.len()];
+        for (r, &k) in by_event.iter().enumerate() {
+            rank[k as usize] = r as u32;
+        }
+        // (parent, event key) per builder id; the root's entry is never read.
+        let mut nodes = vec![(u32::MAX, 0u32); n];
         for shard in self.shards {
             let shard = shard.into_inner().unwrap_or_else(|e| e.into_inner());
-            for (id, parent, event) in shard.created {
-                nodes[id as usize] = (parent, event);
+            for (id, parent, key) in shard.created {
+                nodes[id as usize] = (parent, key);
             }
         }
         // Children lists in one array (`kids[first[p]..first[p + 1]]` are `p`'s), each
@@ -172,7 +226,8 @@ impl TrieBuilder {
         }
         drop(fill);
         for p in 0..n {
-            kids[first[p]..first[p + 1]].sort_unstable_by_key(|&id| nodes[id as usize].1);
+            kids[first[p]..first[p + 1]]
+                .sort_unstable_by_key(|&id| rank[nodes[id as usize].1 as usize]);
         }
         let mut perm = vec![u32::MAX; n];
         let mut parents = Vec::with_capacity(n);
@@ -182,9 +237,14 @@ impl TrieBuilder {
         while let Some(old) = stack.pop() {
             let new = parents.len() as u32;
             perm[old as usize] = new;
-            let (p, e) = nodes[old as usize];
-            parents.push(if old == 0 { u32::MAX } else { perm[p as usize] });
-            events.push(e);
+            let (p, k) = nodes[old as usize];
+            if old == 0 {
+                parents.push(u32::MAX);
+                events.push(Event::camera());
+            } else {
+                parents.push(perm[p as usize]);
+                events.push(table.events[k as usize]);
+            }
             let o = old as usize;
             stack.extend(kids[first[o]..first[o + 1]].iter().rev());
         }
@@ -479,6 +539,40 @@ mod tests {
             assert_eq!(plain, cached);
         }
         assert!(cache.map.len() <= 3);
+    }
+
+    #[test]
+    fn interned_keys_give_the_same_nodes_as_events() {
+        let mut a = Alphabet::new();
+        let ps = paths(&mut a);
+        let t = TrieBuilder::new();
+        let by_event: Vec<NodeId> = ps.iter().map(|p| t.path(p.events())).collect();
+        for (p, &want) in ps.iter().zip(&by_event) {
+            let keys: Vec<EventKey> = p.events().iter().map(|e| t.intern(*e)).collect();
+            // Interning is stable: an equal event gets the same key again.
+            assert_eq!(
+                keys,
+                p.events().iter().map(|e| t.intern(*e)).collect::<Vec<_>>()
+            );
+            let got = keys.iter().fold(NodeId::ROOT, |n, &k| t.child_key(n, k));
+            assert_eq!(got, want);
+        }
+        // Distinct events, distinct keys.
+        let camera = t.intern(Event::camera());
+        assert_ne!(camera, t.intern(Event::background()));
+        let n = t.len();
+        let (trie, perm) = t.finish();
+        assert_eq!(trie.len(), n);
+        for (p, id) in ps.iter().zip(by_event) {
+            assert_eq!(trie.event_string(NodeId(perm[id.index()])), *p);
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "was not made by this trie builder")]
+    fn a_foreign_event_key_is_refused() {
+        let t = TrieBuilder::new();
+        t.child_key(NodeId::ROOT, EventKey(7));
     }
 
     #[test]

@@ -8,7 +8,10 @@
 //! 2. While tracing, extend each path one event at a time with
 //!    [`writer.trie().child(parent, event)`](TrieBuilder::child), starting from
 //!    [`NodeId::ROOT`] (the first event is usually [`Event::camera`]). The trie is shared by
-//!    all threads; a node is created the first time any thread asks for it.
+//!    all threads; a node is created the first time any thread asks for it. A renderer that
+//!    looks children up very often can [`intern`](TrieBuilder::intern) each distinct event
+//!    once and use [`child_key`](TrieBuilder::child_key), which hashes and compares an 8-byte
+//!    (node, key) pair instead of the whole event.
 //! 3. Per tile (or row range), on its own thread, fill a [`BlockBuilder`] from
 //!    [`LogWriter::new_block`]: [`BlockBuilder::add`] for every contribution (pixel, the node of
 //!    its whole event string, sample index, RGB), [`BlockBuilder::add_samples`] for the

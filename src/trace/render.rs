@@ -22,7 +22,9 @@ use rayon::prelude::*;
 
 use crate::event::Event;
 use crate::log::block::BlockBuilder;
-use crate::log::{LogError, LogSummary, LogWriter, NodeId, PixelId, RenderInfo, WriterOptions};
+use crate::log::{
+    EventKey, LogError, LogSummary, LogWriter, NodeId, PixelId, RenderInfo, WriterOptions,
+};
 use crate::lpe::set::Cursor;
 use crate::lpe::{LpeSet, LpeSpec};
 use crate::trace::integrator::{PathSink, TraceStats, pixel_seeds, trace_sample};
@@ -100,15 +102,24 @@ struct Prefix {
     cursor: Option<Cursor>,
 }
 
-/// Slots of a sink's trie cache (a power of two; 16 bytes each, so 1 MiB per thread).
-const CACHE_SLOTS_LOG2: u32 = 16;
+/// Sets of a sink's trie cache (a power of two; two 16-byte entries each, so 1 MiB per
+/// thread).
+const CACHE_SETS_LOG2: u32 = 15;
 
-/// A direct-mapped cache (parent node, event key) → child node in front of the writer's
-/// shared trie: one slot per hash, a newer entry evicts an older one, so memory is fixed and
-/// a lookup is one multiply and one load.
+/// World keys below this are mapped to the trie's event keys through a table.
+const WORLD_KEYS: u64 = 1 << 16;
+
+/// A two-way set-associative cache (parent node, trie event key) → child node in front of
+/// the writer's shared trie: each hash selects a set of two entries in one cache line, the
+/// most recently inserted first; a new entry evicts the older one. Memory is fixed, and a
+/// path's shallow prefixes, looked up over and over, are not evicted by one passing deep
+/// path that happens to share their slot.
 struct ChildCache {
-    /// (parent << 32 | key, child); `EMPTY` tags are free. Allocated at the first lookup.
-    slots: Vec<(u64, u32)>,
+    /// Sets of two (parent << 32 | event key, child); `EMPTY` tags are free. Allocated at
+    /// the first lookup.
+    sets: Vec<[(u64, u32); 2]>,
+    /// [`World`] key → the trie's [`EventKey`] (`u32::MAX` until interned).
+    event_keys: Vec<u32>,
     /// The `C` child of the root (`u32::MAX` until known).
     camera: u32,
 }
@@ -118,14 +129,15 @@ impl ChildCache {
 
     fn new() -> ChildCache {
         ChildCache {
-            slots: Vec::new(),
+            sets: Vec::new(),
+            event_keys: Vec::new(),
             camera: u32::MAX,
         }
     }
 
     #[inline]
-    fn slot(tag: u64) -> usize {
-        (tag.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> (64 - CACHE_SLOTS_LOG2)) as usize
+    fn set(tag: u64) -> usize {
+        (tag.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> (64 - CACHE_SETS_LOG2)) as usize
     }
 }
 
@@ -137,20 +149,32 @@ impl TileSink<'_> {
             return parent;
         };
         // Keys are small (shape and lobe, or light); a huge one just bypasses the cache.
-        let key = match u32::try_from(key) {
-            Ok(k) if k != u32::MAX => k,
-            _ => return w.trie().child(parent, e),
-        };
-        let tag = u64::from(parent.0) << 32 | u64::from(key);
+        if key >= WORLD_KEYS {
+            return w.trie().child(parent, e);
+        }
         let cache = &mut self.cache;
-        if cache.slots.is_empty() {
-            cache.slots = vec![(ChildCache::EMPTY, 0); 1 << CACHE_SLOTS_LOG2];
+        if cache.sets.is_empty() {
+            cache.sets = vec![[(ChildCache::EMPTY, 0); 2]; 1 << CACHE_SETS_LOG2];
         }
-        let slot = &mut cache.slots[ChildCache::slot(tag)];
-        if slot.0 != tag {
-            *slot = (tag, w.trie().child(parent, e).0);
+        let key = key as usize;
+        if key >= cache.event_keys.len() {
+            cache.event_keys.resize(key + 1, u32::MAX);
         }
-        NodeId(slot.1)
+        if cache.event_keys[key] == u32::MAX {
+            cache.event_keys[key] = w.trie().intern(e).0;
+        }
+        let event_key = cache.event_keys[key];
+        let tag = u64::from(parent.0) << 32 | u64::from(event_key);
+        let set = &mut cache.sets[ChildCache::set(tag)];
+        if set[0].0 == tag {
+            return NodeId(set[0].1);
+        }
+        if set[1].0 == tag {
+            return NodeId(set[1].1);
+        }
+        let child = w.trie().child_key(parent, EventKey(event_key));
+        *set = [(tag, child.0), set[0]];
+        child
     }
 
     /// The `C` child of the root.
