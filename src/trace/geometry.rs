@@ -30,14 +30,16 @@
 //! Sampling: [`Geometry::sample_shape`] is uniform by area over the whole shape; its pdf is
 //! per unit area (1 / area), not per solid angle.
 
+use std::cell::RefCell;
 use std::time::Duration;
 
+use glam::UVec2;
 use glam::{Mat3, Mat4, Vec2, Vec3, Vec3A};
 use obvhs::BvhBuildParams;
 use obvhs::aabb::Aabb;
-use obvhs::cwbvh::CwBvh;
 use obvhs::cwbvh::builder::build_cwbvh;
-use obvhs::ray::{Ray, RayHit};
+use obvhs::cwbvh::{CwBvh, Traversal};
+use obvhs::ray::Ray;
 
 use crate::trace::mesh::{TriMesh, load_obj, load_ply};
 use crate::trace::scene::{SceneDesc, SceneError, ShapeDesc, ShapeKind};
@@ -257,11 +259,13 @@ impl Geometry {
                 hi = hi.max(b.max);
             }
             g.bounds = (lo.into(), hi.into());
-            let bvh = build_cwbvh(
-                &aabbs,
-                BvhBuildParams::medium_build(),
-                &mut Duration::default(),
-            );
+            let mut params = BvhBuildParams::medium_build();
+            if aabbs.len() <= SMALL_SCENE_PRIMS {
+                // Reinsertion over every node: 5 % less render time on the Cornell box
+                // (the fixtures' logs and images are unchanged), for a build of a few ms here.
+                params.reinsertion_batch_ratio = 1.0;
+            }
+            let bvh = build_cwbvh(&aabbs, params, &mut Duration::default());
             g.prims = bvh
                 .primitive_indices
                 .iter()
@@ -375,21 +379,25 @@ impl Geometry {
         let bvh = self.bvh.as_ref()?;
         let ray = Self::bvh_ray(o, d, tmin, tmax)?;
         let sheared = ShearedRay::new(o, d);
-        let mut ray_hit = RayHit::none();
         // (BVH primitive, barycentrics, t)
         let mut best = (u32::MAX, Vec2::ZERO, f32::INFINITY);
         let mut bary = Vec2::ZERO;
-        let f = |r: &Ray, id: usize| {
-            let limit = (r.tmax - BVH_BACKOFF).min(tmax);
-            let t = self.intersect_prim(self.prims[id], &sheared, tmin, limit, &mut bary);
-            let shifted = t + BVH_BACKOFF;
-            // obvhs accepts exactly when `shifted < r.tmax`.
-            if shifted < r.tmax {
-                best = (id as u32, bary, t);
-            }
-            shifted
-        };
-        bvh.ray_traverse(ray, &mut ray_hit, f);
+        // obvhs's closest-hit loop (`CwBvh::ray_traverse`) on this thread's reused state.
+        TRAVERSAL.with_borrow_mut(|state| {
+            state.reinit(ray.direction);
+            let mut r = ray;
+            let mut node;
+            obvhs::traverse!(bvh, node, *state, node.intersect_ray(&r, state.oct_inv4), {
+                let id = state.primitive_id as usize;
+                let limit = (r.tmax - BVH_BACKOFF).min(tmax);
+                let t = self.intersect_prim(self.prims[id], &sheared, tmin, limit, &mut bary);
+                let shifted = t + BVH_BACKOFF;
+                if shifted < r.tmax {
+                    best = (id as u32, bary, t);
+                    r.tmax = shifted;
+                }
+            });
+        });
         if best.0 == u32::MAX {
             return None;
         }
@@ -488,16 +496,31 @@ impl Geometry {
         };
         let sheared = ShearedRay::new(o, d);
         let mut bary = Vec2::ZERO;
-        let f = |r: &Ray, id: usize| {
-            let t = self.intersect_prim(self.prims[id], &sheared, tmin, tmax, &mut bary);
-            // Any hit in (tmin, tmax) must count, whatever rounding did to r.tmax.
-            if t.is_finite() {
-                r.tmax.next_down().min(t + BVH_BACKOFF)
-            } else {
-                f32::INFINITY
+        // obvhs's early-exit loop (`CwBvh::ray_traverse_miss`) on this thread's reused state.
+        TRAVERSAL.with_borrow_mut(|state| {
+            state.reinit(ray.direction);
+            let mut node;
+            let mut hit = false;
+            'search: {
+                obvhs::traverse!(
+                    bvh,
+                    node,
+                    *state,
+                    node.intersect_ray(&ray, state.oct_inv4),
+                    {
+                        let id = state.primitive_id as usize;
+                        // Any hit in (tmin, tmax) counts, whatever rounding did to ray.tmax.
+                        let t =
+                            self.intersect_prim(self.prims[id], &sheared, tmin, tmax, &mut bary);
+                        if t.is_finite() {
+                            hit = true;
+                            break 'search;
+                        }
+                    }
+                );
             }
-        };
-        !bvh.ray_traverse_miss(ray, f)
+            hit
+        })
     }
 
     pub fn shape_count(&self) -> usize {
@@ -571,6 +594,17 @@ impl Geometry {
         self.tri_pos.len()
     }
 }
+
+thread_local! {
+    /// The traversal state of this thread's ray queries, reused: a fresh one zeroes its
+    /// whole stack for every ray.
+    static TRAVERSAL: RefCell<Traversal> = RefCell::new(Traversal::default());
+}
+
+/// Scenes with at most this many primitives get a BVH built with full reinsertion
+/// (obvhs's `reinsertion_batch_ratio` 1): it costs 0.2 s more at 100,000 triangles, so
+/// larger scenes keep the medium build.
+const SMALL_SCENE_PRIMS: usize = 1 << 16;
 
 /// How far behind its origin a ray starts for obvhs's box tests (> obvhs's 1e-4 box epsilon).
 const BVH_BACKOFF: f32 = 2e-4;
