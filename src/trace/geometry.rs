@@ -651,7 +651,7 @@ impl ShearedRay {
     }
 
     /// `(t, (b1, b2))` of the hit, barycentrics weighting `v1` and `v2`.
-    #[inline]
+    #[inline(always)]
     fn triangle(&self, v: [Vec3; 3]) -> Option<(f32, Vec2)> {
         // The axis permutation as constants: no run-time component indexing per vertex.
         match (self.kz, self.swap) {
