@@ -4,7 +4,7 @@
 //! Per sample: a camera ray; at every vertex, emission seen by BSDF sampling (MIS-weighted
 //! against light sampling), next-event estimation towards one uniformly chosen light
 //! (MIS-weighted, power heuristic), then BSDF sampling of the next direction and Russian
-//! roulette from `rr_depth` on (survival `min(max(β)·η², 0.95)`). `max_depth` has Mitsuba's
+//! roulette after the `rr_depth`-th vertex (survival `min(max(β)·η², 0.95)`), as Mitsuba's. `max_depth` has Mitsuba's
 //! meaning: 1 = emitters seen directly, 2 = direct lighting; -1 is capped at
 //! [`HARD_MAX_DEPTH`](crate::trace::world::HARD_MAX_DEPTH).
 //!
@@ -199,6 +199,9 @@ pub fn trace_sample<S: PathSink>(
             break;
         }
         let u_rr = rng.next_1d();
+        // As Mitsuba 3's `path`: the vertex just finished is counted before the test, so
+        // roulette starts after the `rr_depth`-th vertex.
+        depth += 1;
         if depth >= world.rr_depth {
             let q = (beta_max * eta * eta).min(0.95);
             beta /= q;
@@ -206,6 +209,5 @@ pub fn trace_sample<S: PathSink>(
                 break;
             }
         }
-        depth += 1;
     }
 }
