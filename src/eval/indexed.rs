@@ -93,6 +93,9 @@ fn log_pixel(
     })
 }
 
+/// Pixels of at most this many records add each record straight to its expressions.
+const FEW: usize = 4;
+
 /// Writes a pixel holding one finite record `c` (summing `n` entries) of a key whose
 /// expressions are `row`: the value [`PixelPass::put`] would write, to the beauty and to each
 /// of those expressions, with the same figures.
@@ -232,6 +235,11 @@ fn indexed_block<K: Copy + Into<u32>>(
                         scale,
                         &mut st,
                     );
+                }
+                _ if ks.len() <= FEW => {
+                    let beauty = kpass.accumulate_few(ks, cs, Column(ns), &mut st);
+                    let scale = out.scale(span.samples, true, &mut st);
+                    kpass.put(&mut out, local, beauty, scale, &mut st, true);
                 }
                 _ => {
                     let beauty = kpass.accumulate(ks, cs, Column(ns), &mut st);

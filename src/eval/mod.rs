@@ -1112,6 +1112,39 @@ impl<'m> PixelPass<'m> {
         beauty
     }
 
+    /// [`PixelPass::accumulate`] for a pixel of a few items: each item added straight to
+    /// its expressions (no per-class banks to fill and spread, which cost more than they save
+    /// on two or three items). Non-finite items go through [`PixelPass::accumulate`].
+    fn accumulate_few<N: Copy + Into<u32>, C: Counts>(
+        &mut self,
+        ns: &[N],
+        cs: &[[f32; 3]],
+        counts: C,
+        st: &mut BlockStats,
+    ) -> [f64; 4] {
+        if cs.iter().flatten().any(|v| !v.is_finite()) {
+            return self.accumulate(ns, cs, counts, st);
+        }
+        let m = self.m;
+        let sc = &mut self.sc;
+        st.all_entries += counts.total(ns.len());
+        let mut beauty = [0.0f64; 4];
+        for (i, (n, c)) in ns.iter().zip(cs).enumerate() {
+            let w = counts.at(i);
+            add4(&mut beauty, c, w);
+            let row = m.row((*n).into() as usize);
+            for (e, r) in sc.emask.iter_mut().zip(row) {
+                *e |= r;
+            }
+            for_bits(row, |e| {
+                if let Some(a) = sc.acc.get_mut(e) {
+                    add4(a, c, w);
+                }
+            });
+        }
+        beauty
+    }
+
     /// Writes the accumulated pixel at `local` (scaled by `scale`) into the beauty slice and
     /// the slices of the expressions it touched, adds its energy to `st` (and its entry
     /// counts, when `count_entries`), and clears the accumulators.
