@@ -538,18 +538,23 @@ fn index_is_built_used_by_eval_and_ignored_when_stale() {
     let flat_exr = dir.path("flat.exr");
     let v = eval_json("auto", &flat_exr);
     assert!(v["logs"][0]["index"].is_null());
-    let o = pathlog(&[
-        "eval",
-        s(&log),
-        "--preset",
-        "gi",
-        "--index",
-        "require",
-        "--out",
-        s(&dir.path("x.exr")),
-    ]);
-    assert_eq!(o.status.code(), Some(1));
-    assert!(stderr(&o).contains("r.plog.pidx"), "{}", stderr(&o));
+    // `--index require` fails with exit status 1; returns its error output.
+    let require_fails = |out: &str| -> String {
+        let o = pathlog(&[
+            "eval",
+            s(&log),
+            "--preset",
+            "gi",
+            "--index",
+            "require",
+            "--out",
+            s(&dir.path(out)),
+        ]);
+        assert_eq!(o.status.code(), Some(1));
+        stderr(&o)
+    };
+    let e = require_fails("x.exr");
+    assert!(e.contains("r.plog.pidx"), "{e}");
 
     // Build it (text and JSON reports).
     let o = pathlog(&["index", s(&log), "--depth", "2"]);
@@ -596,18 +601,8 @@ fn index_is_built_used_by_eval_and_ignored_when_stale() {
     assert!(v["logs"][0]["index"].is_null());
     let warnings = v["logs"][0]["warnings"].to_string();
     assert!(warnings.contains("stale index"), "{warnings}");
-    let o = pathlog(&[
-        "eval",
-        s(&log),
-        "--preset",
-        "gi",
-        "--index",
-        "require",
-        "--out",
-        s(&dir.path("y.exr")),
-    ]);
-    assert_eq!(o.status.code(), Some(1));
-    assert!(stderr(&o).contains("stale index"), "{}", stderr(&o));
+    let e = require_fails("y.exr");
+    assert!(e.contains("stale index"), "{e}");
     let o = pathlog(&["verify", "--json", s(&log)]);
     assert_eq!(o.status.code(), Some(1));
     let j: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("json");

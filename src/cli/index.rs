@@ -63,6 +63,9 @@ struct IndexJson {
     index_bytes: u64,
     ratio_to_log: f64,
     seconds: f64,
+    /// [`pathlog::log::index::IndexHeader::is_useful`] (the text report warns when not).
+    #[serde(skip)]
+    useful: bool,
 }
 
 pub fn run_index(a: IndexArgs) -> Result<(), Failure> {
@@ -90,6 +93,7 @@ pub fn run_index(a: IndexArgs) -> Result<(), Failure> {
             index_bytes: 0,
             ratio_to_log: 0.0,
             seconds: 0.0,
+            useful: false,
         };
         let reader = match LogReader::open(log) {
             Ok(r) => r,
@@ -139,6 +143,7 @@ pub fn run_index(a: IndexArgs) -> Result<(), Failure> {
                     index_bytes: s.file_len,
                     ratio_to_log: s.file_len as f64 / reader.file_len().max(1) as f64,
                     seconds: t0.elapsed().as_secs_f64(),
+                    useful: h.is_useful(),
                 }
             }
         };
@@ -161,7 +166,7 @@ pub fn run_index(a: IndexArgs) -> Result<(), Failure> {
                         row.ratio_to_log * 100.0,
                         row.seconds
                     );
-                    if row.records.saturating_mul(4) > row.entries {
+                    if !row.useful {
                         eprintln!(
                             "warning: {}: the index holds more than a quarter as many records \
                              as the log has entries, so it will not make eval faster (eval \

@@ -136,22 +136,23 @@ fn one_record(
     });
 }
 
+/// Whether a pixel's keys `ks` include one where some expression is not decided.
+fn holds_undecided<K: Copy + Into<u32>>(ks: &[K], undecided: &[bool]) -> bool {
+    ks.iter()
+        .any(|&k| undecided.get(k.into() as usize).copied().unwrap_or(true))
+}
+
 /// Pixels of index block `iv` that hold a key where some expression is not decided.
 fn undecided_pixels<K: Copy + Into<u32>>(
     iv: &BlockView<'_>,
     ks: &[K],
     undecided: &[bool],
 ) -> usize {
-    if !undecided.iter().any(|&u| u) {
-        return 0;
-    }
     iv.pixels
         .iter()
         .filter(|p| {
-            ks.get(p.start as usize..(p.start + p.len) as usize)
-                .unwrap_or(&[])
-                .iter()
-                .any(|&k| undecided.get(k.into() as usize).copied().unwrap_or(true))
+            let keys = ks.get(p.start as usize..(p.start + p.len) as usize);
+            holds_undecided(keys.unwrap_or(&[]), undecided)
         })
         .count()
 }
@@ -164,6 +165,7 @@ fn indexed_block<K: Copy + Into<u32>>(
     ks_all: &[K],
     key_m: &NodeMatches,
     undecided: &[bool],
+    any_undecided: bool,
     matches: &NodeMatches,
     slices: &mut [&mut [[f32; 3]]],
     opts: &EvalOptions,
@@ -191,10 +193,7 @@ fn indexed_block<K: Copy + Into<u32>>(
         let Some(local) = out.local(span.pixel.0) else {
             continue;
         };
-        let from_log = ks
-            .iter()
-            .any(|&key| undecided.get(key.into() as usize).copied().unwrap_or(true));
-        if from_log {
+        if any_undecided && holds_undecided(ks, undecided) {
             if log.is_none() {
                 log = Some(reader.block(b)?);
             }
@@ -280,11 +279,13 @@ pub fn evaluate_indexed(
         });
     }
     let (key_m, undecided) = key_tables(matches, index.keys());
+    let any_undecided = undecided.iter().any(|&u| u);
     let block_fn = |b: usize, slices: &mut [&mut [[f32; 3]]]| -> Result<BlockStats, LogError> {
         let iv = index.block(b)?;
         // A block where most pixels hold an undecided key is cheaper from the log alone (the
         // same result) than pixel by pixel from both.
         let from_log = match &iv.nodes {
+            _ if !any_undecided => 0,
             NodeColumn::U16(ks) => undecided_pixels(&iv, &ks[..], &undecided),
             NodeColumn::U32(ks) => undecided_pixels(&iv, &ks[..], &undecided),
         };
@@ -307,6 +308,7 @@ pub fn evaluate_indexed(
                 &ks[..],
                 &key_m,
                 &undecided,
+                any_undecided,
                 matches,
                 slices,
                 opts,
@@ -318,6 +320,7 @@ pub fn evaluate_indexed(
                 &ks[..],
                 &key_m,
                 &undecided,
+                any_undecided,
                 matches,
                 slices,
                 opts,

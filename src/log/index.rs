@@ -168,7 +168,7 @@ pub struct IndexHeader {
 
 impl IndexHeader {
     /// See [`IndexReader::is_useful`].
-    pub fn header_is_useful(&self) -> bool {
+    pub fn is_useful(&self) -> bool {
         self.records.saturating_mul(4) <= self.entries + self.nonfinite
     }
 
@@ -354,10 +354,10 @@ pub fn build_index(
     let n_blocks = reader.blocks().len();
     let done = std::sync::atomic::AtomicU64::new(0);
     let mut index: Vec<BlockIndexEntry> = Vec::with_capacity(n_blocks);
-    for batch in (0..n_blocks).collect::<Vec<_>>().chunks(BATCH) {
-        let encoded: Vec<Result<EncodedBlock, LogError>> = batch
-            .par_iter()
-            .map(|&b| {
+    for start in (0..n_blocks).step_by(BATCH) {
+        let encoded: Vec<Result<EncodedBlock, LogError>> = (start..(start + BATCH).min(n_blocks))
+            .into_par_iter()
+            .map(|b| {
                 let view = reader.block(b)?;
                 let (pixels, c) = index_pixels(&view, &keys);
                 let (bytes, _) = encode_block(
@@ -538,14 +538,15 @@ impl IndexReader {
             ));
         }
         let stale = |m: String| LogError::new(LogErrorKind::StaleIndex(m), HEADER_OFFSET);
-        if header.log_file_len != log.file_len() || header.log_identity != log_identity(log) {
+        let identity = log_identity(log);
+        if header.log_file_len != log.file_len() || header.log_identity != identity {
             return Err(stale(format!(
                 "built for a log of {} bytes (identity {:08x}), not this one of {} bytes \
                  ({:08x}); rebuild it with `pathlog index {}`",
                 header.log_file_len,
                 header.log_identity,
                 log.file_len(),
-                log_identity(log),
+                identity,
                 log.path().display()
             )));
         }
@@ -637,7 +638,7 @@ impl IndexReader {
     /// log whose pixels start their paths with many different events, 0.48 per entry, was
     /// slower from its index than from the log.)
     pub fn is_useful(&self) -> bool {
-        self.header.header_is_useful()
+        self.header.is_useful()
     }
 
     pub fn keys(&self) -> &IndexKeys {
