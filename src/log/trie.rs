@@ -9,8 +9,8 @@
 //! thread count — and every subtree (every set of paths sharing a prefix) is one contiguous
 //! id range `node..subtree_end(node)`.
 
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::{Mutex, RwLock};
 
 use crate::event::{
     Alphabet, Event, EventString, EventType, LightId, MaterialId, ObjectId, Scatter, is_valid_kind,
@@ -68,7 +68,9 @@ pub struct TrieBuilder {
     shards: Vec<Mutex<Shard>>,
     /// Number of nodes handed out, the root included: the next id.
     len: AtomicU32,
-    events: Mutex<EventTable>,
+    /// Read-locked for lookups, so threads calling [`TrieBuilder::child`] do not queue on it;
+    /// write-locked only to add a new event.
+    events: RwLock<EventTable>,
     /// `events.len()`, readable without its lock (checks keys given to `child_key`).
     n_events: AtomicU32,
 }
@@ -109,15 +111,27 @@ impl TrieBuilder {
                 .map(|_| Mutex::new(Default::default()))
                 .collect(),
             len: AtomicU32::new(1),
-            events: Mutex::new(EventTable::default()),
+            events: RwLock::new(EventTable::default()),
             n_events: AtomicU32::new(0),
         }
     }
 
     /// The key of `event` in this builder, the same for every call with an equal event.
-    /// Thread-safe; meant to be called once per distinct event (it takes a shared lock).
+    /// Thread-safe; a known event costs a read lock and one hash lookup, a new one a write
+    /// lock.
     pub fn intern(&self, event: Event) -> EventKey {
-        let mut table = lock(&self.events);
+        // Poisoning leaves consistent data here too (one insert per write section).
+        let known = self
+            .events
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .keys
+            .get(&event)
+            .copied();
+        if let Some(k) = known {
+            return EventKey(k);
+        }
+        let mut table = self.events.write().unwrap_or_else(|e| e.into_inner());
         let EventTable { keys, events } = &mut *table;
         let key = *keys.entry(event).or_insert_with(|| {
             let k = u32::try_from(events.len()).expect("fewer than 2^32 distinct events");
