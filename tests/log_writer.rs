@@ -634,6 +634,19 @@ fn unit(key: u64) -> f32 {
 /// A fake render of a 40 × 30 image in 8 × 8 tiles, the tiles in `order`, on `threads`
 /// threads pulling from a shared queue; paths extend node by node through the shared trie.
 fn render(path: &Path, opts: WriterOptions, threads: usize, order: &[usize]) -> Vec<u8> {
+    render_finished(path, opts, threads, order, |w| {
+        w.finish().unwrap();
+    })
+}
+
+/// [`render`], finished by `finish`.
+fn render_finished(
+    path: &Path,
+    opts: WriterOptions,
+    threads: usize,
+    order: &[usize],
+    finish: impl FnOnce(LogWriter),
+) -> Vec<u8> {
     let (w, h) = (40u32, 30u32);
     let writer = LogWriter::create(path, info(w, h), &test_alphabet(), opts).unwrap();
     let tiles = tiles(w, h, (8, 8));
@@ -669,7 +682,7 @@ fn render(path: &Path, opts: WriterOptions, threads: usize, order: &[usize]) -> 
             });
         }
     });
-    writer.finish().unwrap();
+    finish(writer);
     std::fs::read(path).unwrap()
 }
 
@@ -715,6 +728,38 @@ fn identical_bytes_for_any_thread_count_and_order() {
         );
         assert!(one == four, "{opts:?}: 1 thread and 4 threads differ");
         assert!(one == three, "{opts:?}: 1 thread and 3 threads differ");
+    }
+}
+
+/// `finish` encodes blocks in parallel batches: one block per batch or all at once, on one
+/// worker thread or four, gives the same bytes.
+#[test]
+fn identical_bytes_for_any_finish_batch_and_pool() {
+    let dir = TempDir::new("finish-batch");
+    let order: Vec<usize> = (0..tiles(40, 30, (8, 8)).len()).collect();
+    let opts = WriterOptions::default();
+    let reference = render(&dir.path("ref.plog"), opts, 2, &order);
+    for (threads, batch) in [
+        (1, Some(1)),
+        (4, Some(1)),
+        (4, Some(37)),
+        (1, None),
+        (4, None),
+    ] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let bytes = render_finished(&dir.path("b.plog"), opts, 2, &order, |mut w| {
+            if let Some(b) = batch {
+                w.set_finish_batch(b);
+            }
+            pool.install(|| w.finish()).unwrap();
+        });
+        assert!(
+            bytes == reference,
+            "finish on {threads} threads with batch {batch:?} differs"
+        );
     }
 }
 

@@ -126,6 +126,8 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::{Mutex, MutexGuard, OnceLock};
 
+use rayon::prelude::*;
+
 use crate::event::{Alphabet, Event};
 use crate::log::block::{
     BlockBuilder, BlockView, Entry, PixelData, SEGMENTS, SegmentSizes, ValueCounts, encode_block,
@@ -257,6 +259,9 @@ pub struct LogWriter {
     spill: Mutex<Spill>,
     /// Set once the final file is in place: dropping then removes nothing.
     finished: bool,
+    /// Entries encoded per parallel batch at finish (`None`: [`BATCH_ENTRIES_PER_THREAD`]
+    /// per worker thread).
+    batch_entries: Option<u64>,
 }
 
 impl std::fmt::Debug for LogWriter {
@@ -438,35 +443,53 @@ fn map_spill(file: &File, len: u64) -> Result<Option<memmap2::Mmap>, LogError> {
     Ok(Some(map))
 }
 
-/// Encodes and writes the final blocks, recording the index.
-struct BlockSink<'o, 'p> {
-    out: &'o mut Out<'p>,
-    index: Vec<BlockIndexEntry>,
+/// One final block, encoded, waiting to be written in order.
+struct OutBlock {
+    bytes: Vec<u8>,
     sizes: SegmentSizes,
-    opts: WriterOptions,
-    n_nodes: u32,
+    first_pixel: u32,
+    last_pixel: u32,
+    n_pixels: u32,
+    n_entries: u64,
 }
 
-impl BlockSink<'_, '_> {
-    /// Writes the pixels of one cluster's blocks, merged in pixel order, renumbered with
-    /// `perm` (builder id → final id) and re-sorted, as blocks of `chunk` pixels (the last
-    /// one may be smaller).
-    fn merge(&mut self, views: &[BlockView<'_>], chunk: u64, perm: &[u32]) -> Result<(), LogError> {
-        let mut heap = BinaryHeap::with_capacity(views.len());
-        let mut next = vec![0usize; views.len()];
-        for (i, v) in views.iter().enumerate() {
-            if let Some(s) = v.pixels.first() {
-                heap.push(Reverse((s.pixel.0, i)));
-            }
+/// The pixel spans of a cluster's spill blocks in pixel order: (view, span) pairs, by a
+/// k-way merge over the views' (sorted) pixel lists.
+fn merged_order(views: &[BlockView<'_>]) -> Vec<(u32, u32)> {
+    let mut heap = BinaryHeap::with_capacity(views.len());
+    let mut next = vec![0usize; views.len()];
+    let total: usize = views.iter().map(|v| v.pixels.len()).sum();
+    let mut order = Vec::with_capacity(total);
+    for (i, v) in views.iter().enumerate() {
+        if let Some(s) = v.pixels.first() {
+            heap.push(Reverse((s.pixel.0, i)));
         }
-        let mut pending: Vec<PixelData> = Vec::with_capacity(chunk.min(1 << 16) as usize);
-        while let Some(Reverse((_, i))) = heap.pop() {
-            let v = &views[i];
-            let span = v.pixels[next[i]];
-            next[i] += 1;
-            if let Some(s) = v.pixels.get(next[i]) {
-                heap.push(Reverse((s.pixel.0, i)));
-            }
+    }
+    while let Some(Reverse((_, i))) = heap.pop() {
+        order.push((i as u32, next[i] as u32));
+        next[i] += 1;
+        if let Some(s) = views[i].pixels.get(next[i]) {
+            heap.push(Reverse((s.pixel.0, i)));
+        }
+    }
+    order
+}
+
+/// Encodes final block number `number`: the pixels `spans` (in pixel order) of `views`,
+/// renumbered with `perm` (builder id → final id) and re-sorted.
+fn encode_out_block(
+    views: &[BlockView<'_>],
+    spans: &[(u32, u32)],
+    perm: &[u32],
+    opts: &WriterOptions,
+    n_nodes: u32,
+    number: u32,
+) -> OutBlock {
+    let pixels: Vec<PixelData> = spans
+        .iter()
+        .map(|&(i, k)| {
+            let v = &views[i as usize];
+            let span = v.pixels[k as usize];
             let range = span.start as usize..(span.start + span.len) as usize;
             let mut entries: Vec<Entry> = range
                 .map(|k| Entry {
@@ -475,51 +498,34 @@ impl BlockSink<'_, '_> {
                     rgb: v.rgb(k),
                 })
                 .collect();
-            if self.opts.mode == LogMode::Aggregated {
+            if opts.mode == LogMode::Aggregated {
                 // A pixel has one entry per node (the renumbering is a bijection).
                 entries.sort_unstable_by_key(|e| e.node);
             } else {
                 // Stable: entries equal in (node, sample) keep the order they were added in.
                 entries.sort_by_key(|e| (e.node, e.sample));
             }
-            pending.push(PixelData {
+            PixelData {
                 pixel: span.pixel.0,
                 samples: span.samples,
                 entries,
-            });
-            if pending.len() as u64 == chunk {
-                self.emit(&pending)?;
-                pending.clear();
             }
-        }
-        if !pending.is_empty() {
-            self.emit(&pending)?;
-        }
-        Ok(())
-    }
-
-    fn emit(&mut self, pixels: &[PixelData]) -> Result<(), LogError> {
-        let (bytes, s) = encode_block(
-            self.index.len() as u32,
-            pixels,
-            self.opts.mode,
-            self.opts.colour,
-            self.opts.codec,
-            self.n_nodes,
-        );
-        add_sizes(&mut self.sizes, &s);
-        self.index.push(BlockIndexEntry {
-            offset: self.out.pos,
-            len: bytes.len() as u64,
-            first_pixel: pixels[0].pixel,
-            last_pixel: pixels[pixels.len() - 1].pixel,
-            n_pixels: pixels.len() as u32,
-            n_entries: pixels.iter().map(|p| p.entries.len() as u64).sum(),
-        });
-        self.out.write(&bytes)?;
-        self.out.pad()
+        })
+        .collect();
+    let (bytes, sizes) = encode_block(number, &pixels, opts.mode, opts.colour, opts.codec, n_nodes);
+    OutBlock {
+        bytes,
+        sizes,
+        first_pixel: pixels[0].pixel,
+        last_pixel: pixels[pixels.len() - 1].pixel,
+        n_pixels: pixels.len() as u32,
+        n_entries: pixels.iter().map(|p| p.entries.len() as u64).sum(),
     }
 }
+
+/// Final blocks encoded in parallel per batch, before the batch is written in order: about
+/// this many entries per worker thread, so memory stays bounded whatever the log's size.
+const BATCH_ENTRIES_PER_THREAD: u64 = 1 << 20;
 
 impl LogWriter {
     /// Starts a log to be finished at `path`.
@@ -604,6 +610,7 @@ impl LogWriter {
                 ..Spill::default()
             }),
             finished: false,
+            batch_entries: None,
         })
     }
 
@@ -744,6 +751,14 @@ impl LogWriter {
         Ok(summary)
     }
 
+    /// Sets how many entries [`finish`](LogWriter::finish) encodes at a time, in parallel on
+    /// the current rayon pool, before writing them in order: the bound on its memory beyond
+    /// the memory-mapped spill file. The default is 2^20 per worker thread (~16–40 MB); the
+    /// file is the same whatever the setting and the thread count.
+    pub fn set_finish_batch(&mut self, entries: u64) {
+        self.batch_entries = Some(entries.max(1));
+    }
+
     /// Discards the log: removes the spill file and any temporary file. Dropping an
     /// unfinished writer does the same.
     pub fn abort(self) {
@@ -817,46 +832,122 @@ impl LogWriter {
         let header_bytes = header.encode();
         let header_offset = out.section(SECTION_HEADER, 0, &header_bytes, header_bytes.len())?;
 
-        let trie_raw = trie.encode();
-        let trie_z = zstd::bulk::compress(&trie_raw, TRIE_ZSTD_LEVEL)
-            .map_err(|e| LogError::io(&e, out.pos).with_path(tmp_shown.clone()))?;
-        let trie_offset = out.section(SECTION_TRIE, 1, &trie_z, trie_raw.len())?;
-        drop(trie_z);
-        drop(trie_raw);
-
         let map =
             map_spill(&spill_file, spill.len).map_err(|e| e.with_path(spill_shown.clone()))?;
         let spill_bytes: &[u8] = map.as_deref().unwrap_or(&[]);
-        let mut blocks = BlockSink {
-            out: &mut out,
-            index: Vec::with_capacity(n_out_blocks as usize),
-            sizes: SegmentSizes::default(),
-            opts: self.opts,
-            n_nodes: trie.len() as u32,
-        };
         let n_pixels = u32::try_from(self.n_pixels).unwrap_or(u32::MAX);
-        for cluster in &clusters {
-            let views = spill.blocks[cluster.blocks.clone()]
-                .iter()
-                .map(|b| {
-                    let bytes = &spill_bytes[b.offset as usize..(b.offset + b.len) as usize];
-                    BlockView::decode(bytes, b.offset, n_pixels, perm.len() as u32)
-                })
-                .collect::<Result<Vec<_>, _>>()
-                .map_err(|e| e.with_path(spill_shown.clone()))?;
-            blocks.merge(&views, cluster.chunk, &perm)?;
+        let n_nodes = trie.len() as u32;
+        let views = spill
+            .blocks
+            .iter()
+            .map(|b| {
+                let bytes = &spill_bytes[b.offset as usize..(b.offset + b.len) as usize];
+                BlockView::decode(bytes, b.offset, n_pixels, perm.len() as u32)
+            })
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| e.with_path(spill_shown.clone()))?;
+        // Every final block as (cluster, range of the cluster's merged pixel order); block
+        // numbers follow this order, so the file does not depend on the thread count.
+        let orders: Vec<Vec<(u32, u32)>> = clusters
+            .par_iter()
+            .map(|c| merged_order(&views[c.blocks.clone()]))
+            .collect();
+        let mut plan: Vec<(usize, Range<usize>, u64)> = Vec::with_capacity(n_out_blocks as usize);
+        for (ci, c) in clusters.iter().enumerate() {
+            let cluster_views = &views[c.blocks.clone()];
+            let order = &orders[ci];
+            let mut s = 0;
+            while s < order.len() {
+                let e = (s + c.chunk as usize).min(order.len());
+                let entries = order[s..e]
+                    .iter()
+                    .map(|&(i, k)| u64::from(cluster_views[i as usize].pixels[k as usize].len))
+                    .sum();
+                plan.push((ci, s..e, entries));
+                s = e;
+            }
         }
-        let BlockSink { index, sizes, .. } = blocks;
-        if index.len() as u64 != n_out_blocks {
+        if plan.len() as u64 != n_out_blocks {
             return Err(LogError::inconsistent(
                 format!(
-                    "wrote {} blocks, planned {n_out_blocks} (a writer bug)",
-                    index.len()
+                    "planned {} blocks, expected {n_out_blocks} (a writer bug)",
+                    plan.len()
                 ),
                 out.pos,
             )
-            .with_path(tmp_shown));
+            .with_path(tmp_shown.clone()));
         }
+        let opts = self.opts;
+        let encode = |batch: &[(usize, Range<usize>, u64)], first: usize| -> Vec<OutBlock> {
+            batch
+                .par_iter()
+                .enumerate()
+                .map(|(j, (ci, range, _))| {
+                    let c = &clusters[*ci];
+                    encode_out_block(
+                        &views[c.blocks.clone()],
+                        &orders[*ci][range.clone()],
+                        &perm,
+                        &opts,
+                        n_nodes,
+                        (first + j) as u32,
+                    )
+                })
+                .collect()
+        };
+        let budget = self
+            .batch_entries
+            .unwrap_or(BATCH_ENTRIES_PER_THREAD * rayon::current_num_threads().max(1) as u64);
+        let mut batches = Vec::new();
+        let mut s = 0;
+        while s < plan.len() {
+            let mut e = s;
+            let mut entries = 0;
+            while e < plan.len() && (e == s || entries + plan[e].2 <= budget) {
+                entries += plan[e].2;
+                e += 1;
+            }
+            batches.push(s..e);
+            s = e;
+        }
+
+        // The trie section is compressed while the first batch of blocks is encoded.
+        let first_batch = batches.first().cloned().unwrap_or(0..0);
+        let ((trie_raw_len, trie_z), first_blocks) = rayon::join(
+            || {
+                let raw = trie.encode();
+                (raw.len(), zstd::bulk::compress(&raw, TRIE_ZSTD_LEVEL))
+            },
+            || encode(&plan[first_batch.clone()], first_batch.start),
+        );
+        let trie_z = trie_z.map_err(|e| LogError::io(&e, out.pos).with_path(tmp_shown.clone()))?;
+        let trie_offset = out.section(SECTION_TRIE, 1, &trie_z, trie_raw_len)?;
+        drop(trie_z);
+
+        let mut index = Vec::with_capacity(n_out_blocks as usize);
+        let mut sizes = SegmentSizes::default();
+        let mut write_blocks = |blocks: Vec<OutBlock>, out: &mut Out<'_>| -> Result<(), LogError> {
+            for b in blocks {
+                add_sizes(&mut sizes, &b.sizes);
+                index.push(BlockIndexEntry {
+                    offset: out.pos,
+                    len: b.bytes.len() as u64,
+                    first_pixel: b.first_pixel,
+                    last_pixel: b.last_pixel,
+                    n_pixels: b.n_pixels,
+                    n_entries: b.n_entries,
+                });
+                out.write(&b.bytes)?;
+                out.pad()?;
+            }
+            Ok(())
+        };
+        write_blocks(first_blocks, &mut out)?;
+        for batch in batches.iter().skip(1) {
+            let blocks = encode(&plan[batch.clone()], batch.start);
+            write_blocks(blocks, &mut out)?;
+        }
+        drop(views);
         drop(map);
 
         let index_bytes = bincode::serde::encode_to_vec(&index, bincode::config::standard())

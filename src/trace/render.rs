@@ -102,6 +102,10 @@ struct Prefix {
     cursor: Option<Cursor>,
 }
 
+/// Keeps each worker's sink on cache lines of its own (no false sharing between threads).
+#[repr(align(128))]
+struct Padded<T>(T);
+
 /// Sets of a sink's trie cache (a power of two; two 16-byte entries each, so 1 MiB per
 /// thread).
 const CACHE_SETS_LOG2: u32 = 15;
@@ -297,9 +301,11 @@ pub fn render(
     let failure: Mutex<Option<LogError>> = Mutex::new(None);
     let spp_here = s1 - s0;
     let inv = 1.0 / f64::from(spp_here);
-    pool.install(|| {
-        tiles.par_iter().for_each_init(
-            || TileSink {
+    // One sink per worker thread for the whole render (rayon's `for_each_init` would make a
+    // new one, with a cold trie cache, for every split of the tile list).
+    let sinks: Vec<Padded<Mutex<TileSink>>> = (0..pool.current_num_threads())
+        .map(|_| {
+            Padded(Mutex::new(TileSink {
                 writer: writer.as_ref(),
                 cache: ChildCache::new(),
                 set: reference,
@@ -309,76 +315,83 @@ pub fn render(
                 beauty: [0.0; 3],
                 reference: vec![[0.0; 3]; n_ref],
                 accepted: Vec::with_capacity(n_ref),
-            },
-            |sink, &(x0, y0)| {
-                if cancel.load(Ordering::Relaxed) {
-                    return;
+            }))
+        })
+        .collect();
+    pool.install(|| {
+        tiles.par_iter().for_each(|&(x0, y0)| {
+            if cancel.load(Ordering::Relaxed) {
+                return;
+            }
+            let thread = rayon::current_thread_index().unwrap_or(0) % sinks.len();
+            // Uncontended: only this worker thread locks its sink.
+            let mut guard = sinks[thread].0.lock().unwrap_or_else(|e| e.into_inner());
+            let sink = &mut *guard;
+            sink.block = writer.as_ref().map(|w| w.new_block());
+            let mut st = TraceStats::default();
+            let mut seeds = PixelSeeds::default();
+            let x1 = (x0 + TILE).min(width);
+            let y1 = (y0 + TILE).min(height);
+            let mut tile_beauty = Vec::with_capacity(((x1 - x0) * (y1 - y0)) as usize);
+            let mut tile_ref = Vec::with_capacity(tile_beauty.capacity() * n_ref);
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    sink.pixel = PixelId::new(x, y, width);
+                    sink.beauty = [0.0; 3];
+                    sink.reference.iter_mut().for_each(|r| *r = [0.0; 3]);
+                    pixel_seeds(world, options.seed, x, y, &mut seeds);
+                    for s in s0..s1 {
+                        sink.sample = s;
+                        trace_sample(world, &seeds, x, y, s, sink, &mut st);
+                    }
+                    if let Some(b) = sink.block.as_mut() {
+                        b.add_samples(sink.pixel, spp_here);
+                    }
+                    tile_beauty.push(sink.beauty.map(|v| (v * inv) as f32));
+                    tile_ref.extend(sink.reference.iter().map(|r| r.map(|v| (v * inv) as f32)));
                 }
-                sink.block = writer.as_ref().map(|w| w.new_block());
-                let mut st = TraceStats::default();
-                let mut seeds = PixelSeeds::default();
-                let x1 = (x0 + TILE).min(width);
-                let y1 = (y0 + TILE).min(height);
-                let mut tile_beauty = Vec::with_capacity(((x1 - x0) * (y1 - y0)) as usize);
-                let mut tile_ref = Vec::with_capacity(tile_beauty.capacity() * n_ref);
+            }
+            if let (Some(w), Some(b)) = (writer.as_ref(), sink.block.take())
+                && let Err(e) = w.submit(b)
+            {
+                cancel.store(true, Ordering::Relaxed);
+                let mut f = failure.lock().unwrap_or_else(|e| e.into_inner());
+                f.get_or_insert(e);
+                return;
+            }
+            {
+                let mut img = beauty.lock().unwrap_or_else(|e| e.into_inner());
+                let mut k = 0;
                 for y in y0..y1 {
                     for x in x0..x1 {
-                        sink.pixel = PixelId::new(x, y, width);
-                        sink.beauty = [0.0; 3];
-                        sink.reference.iter_mut().for_each(|r| *r = [0.0; 3]);
-                        pixel_seeds(world, options.seed, x, y, &mut seeds);
-                        for s in s0..s1 {
-                            sink.sample = s;
-                            trace_sample(world, &seeds, x, y, s, sink, &mut st);
-                        }
-                        if let Some(b) = sink.block.as_mut() {
-                            b.add_samples(sink.pixel, spp_here);
-                        }
-                        tile_beauty.push(sink.beauty.map(|v| (v * inv) as f32));
-                        tile_ref.extend(sink.reference.iter().map(|r| r.map(|v| (v * inv) as f32)));
+                        img[(y * width + x) as usize] = tile_beauty[k];
+                        k += 1;
                     }
                 }
-                if let (Some(w), Some(b)) = (writer.as_ref(), sink.block.take())
-                    && let Err(e) = w.submit(b)
-                {
-                    cancel.store(true, Ordering::Relaxed);
-                    let mut f = failure.lock().unwrap_or_else(|e| e.into_inner());
-                    f.get_or_insert(e);
-                    return;
-                }
-                {
-                    let mut img = beauty.lock().unwrap_or_else(|e| e.into_inner());
-                    let mut k = 0;
-                    for y in y0..y1 {
-                        for x in x0..x1 {
-                            img[(y * width + x) as usize] = tile_beauty[k];
+            }
+            if n_ref > 0 {
+                let mut layers = refs.lock().unwrap_or_else(|e| e.into_inner());
+                let mut k = 0;
+                for y in y0..y1 {
+                    for x in x0..x1 {
+                        for layer in layers.iter_mut() {
+                            layer[(y * width + x) as usize] = tile_ref[k];
                             k += 1;
                         }
                     }
                 }
-                if n_ref > 0 {
-                    let mut layers = refs.lock().unwrap_or_else(|e| e.into_inner());
-                    let mut k = 0;
-                    for y in y0..y1 {
-                        for x in x0..x1 {
-                            for layer in layers.iter_mut() {
-                                layer[(y * width + x) as usize] = tile_ref[k];
-                                k += 1;
-                            }
-                        }
-                    }
-                }
-                {
-                    let mut t = stats.lock().unwrap_or_else(|e| e.into_inner());
-                    t.rays += st.rays;
-                    t.shadow_rays += st.shadow_rays;
-                    t.contributions += st.contributions;
-                }
-                let n = u64::from((x1 - x0) * (y1 - y0)) * u64::from(spp_here);
-                progress(done.fetch_add(n, Ordering::Relaxed) + n);
-            },
-        );
+            }
+            {
+                let mut t = stats.lock().unwrap_or_else(|e| e.into_inner());
+                t.rays += st.rays;
+                t.shadow_rays += st.shadow_rays;
+                t.contributions += st.contributions;
+            }
+            let n = u64::from((x1 - x0) * (y1 - y0)) * u64::from(spp_here);
+            progress(done.fetch_add(n, Ordering::Relaxed) + n);
+        });
     });
+    drop(sinks);
     if let Some(e) = failure.into_inner().unwrap_or_else(|e| e.into_inner()) {
         if let Some(w) = writer {
             w.abort();
@@ -392,7 +405,8 @@ pub fn render(
         return Err(RenderError::Cancelled);
     }
     let log = match writer {
-        Some(w) => Some(w.finish()?),
+        // In the render's pool: the writer encodes the final blocks in parallel.
+        Some(w) => Some(pool.install(|| w.finish())?),
         None => None,
     };
     Ok(RenderOutput {
