@@ -31,11 +31,14 @@ pub struct Layer<'a> {
 #[serde(rename_all = "lowercase")]
 pub enum Compression {
     None,
-    Rle,
-    /// ZIP over blocks of 16 scan lines (lossless, small, slow to write).
-    Zip,
-    /// PIZ wavelet (lossless, fast for noisy renders). The default.
+    /// Run-length (lossless, after OpenEXR's byte split and delta predictor): about 4× faster
+    /// to write than ZIP or PIZ with the `exr` crate, files within about 1.3× of ZIP's on
+    /// renders (README, "Evaluator"). The default.
     #[default]
+    Rle,
+    /// ZIP over blocks of 16 scan lines (lossless, smallest, slow to write).
+    Zip,
+    /// PIZ wavelet (lossless; the usual choice for noisy renders, slow to write here).
     Piz,
 }
 
@@ -45,7 +48,7 @@ pub struct ExrOptions {
     /// Half-float channels instead of f32 (values above 65504 become infinite). Default:
     /// false.
     pub half: bool,
-    /// Default: [`Compression::Piz`].
+    /// Default: [`Compression::Rle`].
     pub compression: Compression,
 }
 

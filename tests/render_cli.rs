@@ -67,7 +67,12 @@ fn render_writes_log_beauty_and_reference_layers() {
     // Not given on the command line: the scene's own max_depth (cbox.xml: 8).
     assert_eq!(j["max_depth"], 8);
     assert!(j["samples_per_second"].as_f64().unwrap() > 0.0);
-    assert!(j["render_seconds"].as_f64().unwrap() > 0.0);
+    let secs = j["render_seconds"].as_f64().unwrap();
+    let finish = j["log_finish_seconds"].as_f64().unwrap();
+    assert!(
+        secs > 0.0 && finish > 0.0 && finish < secs,
+        "{secs} {finish}"
+    );
     assert_eq!(j["reference_layers"], serde_json::json!(["direct", "gi"]));
     assert!(j["log"]["entries"].as_u64().unwrap() > 0);
 

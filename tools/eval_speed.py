@@ -3,8 +3,9 @@
 
 Renders a scene with `pathlog render --json` (timed by the renderer itself), builds the
 log's index with `pathlog index`, then evaluates each expression with `pathlog eval --json`
-three ways -- from the log alone (`--index off`), from the index (`--index require`), and
-from the index writing an uncompressed EXR -- and reports the times and the ratio
+four ways -- from the log alone (`--index off`) and from the index (`--index require`)
+with eval's default EXR compression (rle), and from the index writing an uncompressed and a
+PIZ EXR -- and reports the times and the ratio
 re-render time / eval time. An expression is given as a preset name or `expr:TEXT`.
 
     python3 tools/eval_speed.py --width 1920 --height 1080 --spp 16
@@ -35,9 +36,9 @@ def run(cmd):
 
 def eval_once(pathlog, log, expr, mode, compression, out):
     sel = ["--lpe", expr[5:]] if expr.startswith("expr:") else ["--preset", expr]
+    comp = [] if compression is None else ["--compression", compression]
     t = time.perf_counter()
-    stdout = run([pathlog, "eval", log, *sel, "--out", out, "--compression", compression,
-                  "--index", mode, "--json"])
+    stdout = run([pathlog, "eval", log, *sel, "--out", out, *comp, "--index", mode, "--json"])
     wall = time.perf_counter() - t
     d = json.loads(stdout)["logs"][0]
     d["wall"] = wall
@@ -86,8 +87,10 @@ def main():
     rows = []
     for e in exprs:
         best = {}
-        for label, mode, comp in [("log", "off", "piz"), ("index", "require", "piz"),
-                                  ("index_none", "require", "none")]:
+        # None: eval's default EXR compression (rle).
+        for label, mode, comp in [("log", "off", None), ("index", "require", None),
+                                  ("index_none", "require", "none"),
+                                  ("index_piz", "require", "piz")]:
             runs = [eval_once(a.pathlog, log, e, mode, comp, exr) for _ in range(a.repeat)]
             best[label] = min(runs, key=lambda d: d["wall"])
         u = best["index"]["index"]
@@ -96,6 +99,7 @@ def main():
             "log_s": best["log"]["wall"],
             "index_s": best["index"]["wall"],
             "index_none_s": best["index_none"]["wall"],
+            "index_piz_s": best["index_piz"]["wall"],
             "index_eval_s": best["index_none"]["eval_seconds"],
             "index_open_s": best["index_none"]["open_seconds"],
             "write_none_s": best["index_none"]["write_seconds"],
@@ -116,13 +120,16 @@ def main():
       f"log {ix['log_bytes']/1e6:.0f} MB ({ix['entries']} entries); index depth {ix['depth']} "
       f"{ix['index_bytes']/1e6:.1f} MB ({ix['records_per_pixel']:.2f} records/pixel), "
       f"built in {index_s:.2f} s")
-    p("| expression | from the log | from the index | index, EXR uncompressed | of which open / eval / write | pixels from the log | re-render / index |")
-    p("|---|---|---|---|---|---|---|")
+    p("| expression | from the log | from the index | index, EXR uncompressed | index, EXR piz "
+      "| of which open / eval / write (uncompressed) | pixels from the log | re-render / index |")
+    p("|---|---|---|---|---|---|---|---|")
     for r in rows:
         p(f"| `{r['expr']}` | {r['log_s']:.3f} s | {r['index_s']:.3f} s | {r['index_none_s']:.3f} s "
+          f"| {r['index_piz_s']:.3f} s "
           f"| {r['index_open_s']:.3f} / {r['index_eval_s']:.3f} / {r['write_none_s']:.3f} s "
           f"| {100*r['pixels_from_log']/max(r['pixels'],1):.1f} % "
-          f"| {render_s/r['index_s']:.0f}× ({render_s/r['index_none_s']:.0f}× uncompressed) |")
+          f"| {render_s/r['index_s']:.0f}× ({render_s/r['index_none_s']:.0f}× uncompressed, "
+          f"{render_s/r['index_piz_s']:.0f}× piz) |")
     if a.json:
         s = json.dumps(info, indent=2)
         if a.json == "-":

@@ -153,8 +153,9 @@ pub struct EvalArgs {
     /// Write half-float channels (values above 65504 become infinite).
     #[arg(long)]
     half: bool,
-    /// EXR compression.
-    #[arg(long, value_enum, default_value = "piz")]
+    /// EXR compression, all lossless. rle (default) writes a 1080p layer in ~0.06–0.08 s;
+    /// zip gives files ~25 % smaller, piz about as large as rle, both ~4× slower to write.
+    #[arg(long, value_enum, default_value = "rle")]
     compression: CompressionArg,
     /// Also write the beauty layer (beauty.R/G/B): every contribution.
     #[arg(long)]

@@ -166,6 +166,8 @@ struct RenderJson {
     threads: usize,
     samples: u64,
     render_seconds: f64,
+    /// The part of `render_seconds` spent finishing the log.
+    log_finish_seconds: f64,
     samples_per_second: f64,
     rays: u64,
     shadow_rays: u64,
@@ -472,6 +474,7 @@ pub fn run_render(a: RenderArgs) -> Result<(), Failure> {
             },
             samples: o.samples,
             render_seconds: o.seconds,
+            log_finish_seconds: o.log_finish_seconds,
             samples_per_second: sps,
             rays: o.stats.rays,
             shadow_rays: o.stats.shadow_rays,
@@ -505,12 +508,13 @@ pub fn run_render(a: RenderArgs) -> Result<(), Failure> {
     println!("mean colour: {:.6} {:.6} {:.6}", m[0], m[1], m[2]);
     if let Some(l) = &o.log {
         println!(
-            "log: {} ({} bytes, {} entries, {} distinct paths, {:.2} bytes/entry)",
+            "log: {} ({} bytes, {} entries, {} distinct paths, {:.2} bytes/entry; finished in {:.2} s)",
             l.path.display(),
             l.file_len,
             l.header.counts.entries,
             l.header.counts.distinct_paths,
-            l.file_len as f64 / l.header.counts.entries.max(1) as f64
+            l.file_len as f64 / l.header.counts.entries.max(1) as f64,
+            o.log_finish_seconds
         );
     }
     if let Some(ix) = &index {
@@ -700,10 +704,8 @@ pub fn run_demo(a: DemoArgs) -> Result<(), Failure> {
         ev.height,
         &layers,
         &attrs,
-        &ExrOptions {
-            half: false,
-            compression: Compression::Piz,
-        },
+        // The same default as `pathlog eval`'s.
+        &ExrOptions::default(),
     )
     .map_err(|e| fail(e.to_string()))?;
     println!(

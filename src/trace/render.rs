@@ -66,6 +66,8 @@ pub struct RenderOutput {
     pub samples: u64,
     /// Wall time of the render loop, log finishing included.
     pub seconds: f64,
+    /// The part of `seconds` spent finishing the log (0 without a log).
+    pub log_finish_seconds: f64,
 }
 
 /// Why a render stopped.
@@ -404,10 +406,16 @@ pub fn render(
         }
         return Err(RenderError::Cancelled);
     }
+    let finish_start = Instant::now();
     let log = match writer {
         // In the render's pool: the writer encodes the final blocks in parallel.
         Some(w) => Some(pool.install(|| w.finish())?),
         None => None,
+    };
+    let log_finish_seconds = if log.is_some() {
+        finish_start.elapsed().as_secs_f64()
+    } else {
+        0.0
     };
     Ok(RenderOutput {
         width,
@@ -418,6 +426,7 @@ pub fn render(
         stats: stats.into_inner().unwrap_or_else(|e| e.into_inner()),
         samples: u64::from(width) * u64::from(height) * u64::from(spp_here),
         seconds: start.elapsed().as_secs_f64(),
+        log_finish_seconds,
     })
 }
 
