@@ -65,7 +65,7 @@ impl Default for TrieCache {
 /// Builds the trie concurrently: any number of threads call [`TrieBuilder::child`] (or
 /// [`TrieBuilder::intern`] once per distinct event and then [`TrieBuilder::child_key`]).
 pub struct TrieBuilder {
-    shards: Vec<Mutex<Shard>>,
+    shards: Vec<ShardLock>,
     /// Number of nodes handed out, the root included: the next id.
     len: AtomicU32,
     /// Read-locked for lookups, so threads calling [`TrieBuilder::child`] do not queue on it;
@@ -92,6 +92,11 @@ struct Shard {
     created: Vec<(u32, u32, u32)>,
 }
 
+/// A shard's lock on cache lines of its own: threads working on different shards do not
+/// invalidate each other's lines.
+#[repr(align(128))]
+struct ShardLock(Mutex<Shard>);
+
 impl Default for TrieBuilder {
     fn default() -> Self {
         Self::new()
@@ -108,7 +113,7 @@ impl TrieBuilder {
     pub fn new() -> TrieBuilder {
         TrieBuilder {
             shards: (0..SHARDS)
-                .map(|_| Mutex::new(Default::default()))
+                .map(|_| ShardLock(Mutex::new(Default::default())))
                 .collect(),
             len: AtomicU32::new(1),
             events: RwLock::new(EventTable::default()),
@@ -156,7 +161,7 @@ impl TrieBuilder {
         let tag = u64::from(parent.0) << 32 | u64::from(key.0);
         // Fibonacci hashing's high bits pick the shard; the shard's map hashes the tag again.
         let shard = &self.shards[(tag.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 60) as usize];
-        let mut guard = lock(shard);
+        let mut guard = lock(&shard.0);
         let Shard { map, created } = &mut *guard;
         // One probe for both the lookup and the insertion of a new node.
         let id = *map.entry(tag).or_insert_with(|| {
@@ -218,7 +223,7 @@ impl TrieBuilder {
         // (parent, event key) per builder id; the root's entry is never read.
         let mut nodes = vec![(u32::MAX, 0u32); n];
         for shard in self.shards {
-            let shard = shard.into_inner().unwrap_or_else(|e| e.into_inner());
+            let shard = shard.0.into_inner().unwrap_or_else(|e| e.into_inner());
             for (id, parent, key) in shard.created {
                 nodes[id as usize] = (parent, key);
             }

@@ -775,14 +775,42 @@ impl LogWriter {
             LogError::usage("the spill file is already closed").with_path(spill_shown.clone())
         })?;
 
-        // (1) The trie, in preorder, checked against the alphabet.
-        let (trie, perm) = std::mem::take(&mut self.trie).finish();
-        self.check_trie(&trie)?;
-
         // The output blocks: spill blocks in order of first pixel, grouped into clusters of
         // overlapping pixel ranges (see `clusters`).
         spill.blocks.sort_by_key(|b| b.first_pixel);
         let clusters = clusters(&spill.blocks);
+
+        // (1) The trie, in preorder, checked against the alphabet; meanwhile the spill blocks
+        // are decoded and each cluster's pixels put in order.
+        let map =
+            map_spill(&spill_file, spill.len).map_err(|e| e.with_path(spill_shown.clone()))?;
+        let spill_bytes: &[u8] = map.as_deref().unwrap_or(&[]);
+        let n_pixels = u32::try_from(self.n_pixels).unwrap_or(u32::MAX);
+        let builder_ids = self.trie.len() as u32;
+        let builder = std::mem::take(&mut self.trie);
+        let ((trie, perm), prepared) = rayon::join(
+            || builder.finish(),
+            || -> Result<_, LogError> {
+                let views = spill
+                    .blocks
+                    .par_iter()
+                    .map(|b| {
+                        let bytes = &spill_bytes[b.offset as usize..(b.offset + b.len) as usize];
+                        BlockView::decode(bytes, b.offset, n_pixels, builder_ids)
+                    })
+                    .collect::<Result<Vec<_>, _>>()?;
+                // Every final block as (cluster, range of the cluster's merged pixel order);
+                // block numbers follow this order, so the file does not depend on the
+                // thread count.
+                let orders: Vec<Vec<(u32, u32)>> = clusters
+                    .par_iter()
+                    .map(|c| merged_order(&views[c.blocks.clone()]))
+                    .collect();
+                Ok((views, orders))
+            },
+        );
+        self.check_trie(&trie)?;
+        let (views, orders) = prepared.map_err(|e| e.with_path(spill_shown.clone()))?;
         let n_out_blocks: u64 = clusters.iter().map(|c| c.out_blocks()).sum();
         let c = &spill.counts;
         let counts = LogCounts {
@@ -832,26 +860,7 @@ impl LogWriter {
         let header_bytes = header.encode();
         let header_offset = out.section(SECTION_HEADER, 0, &header_bytes, header_bytes.len())?;
 
-        let map =
-            map_spill(&spill_file, spill.len).map_err(|e| e.with_path(spill_shown.clone()))?;
-        let spill_bytes: &[u8] = map.as_deref().unwrap_or(&[]);
-        let n_pixels = u32::try_from(self.n_pixels).unwrap_or(u32::MAX);
         let n_nodes = trie.len() as u32;
-        let views = spill
-            .blocks
-            .iter()
-            .map(|b| {
-                let bytes = &spill_bytes[b.offset as usize..(b.offset + b.len) as usize];
-                BlockView::decode(bytes, b.offset, n_pixels, perm.len() as u32)
-            })
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(|e| e.with_path(spill_shown.clone()))?;
-        // Every final block as (cluster, range of the cluster's merged pixel order); block
-        // numbers follow this order, so the file does not depend on the thread count.
-        let orders: Vec<Vec<(u32, u32)>> = clusters
-            .par_iter()
-            .map(|c| merged_order(&views[c.blocks.clone()]))
-            .collect();
         let mut plan: Vec<(usize, Range<usize>, u64)> = Vec::with_capacity(n_out_blocks as usize);
         for (ci, c) in clusters.iter().enumerate() {
             let cluster_views = &views[c.blocks.clone()];
@@ -999,15 +1008,20 @@ impl LogWriter {
     }
 
     fn check_trie(&self, trie: &PathTrie) -> Result<(), LogError> {
-        for (i, e) in trie.events().iter().enumerate().skip(1) {
-            if let Err(msg) = check_event(e, &self.alphabet) {
-                let node = NodeId(i as u32);
-                return Err(LogError::usage(format!(
-                    "trie node {i} ({}): {msg}",
-                    trie.event_string(node).display(&self.alphabet)
-                ))
-                .with_path(self.final_path.display().to_string()));
-            }
+        // The first invalid node in preorder, whatever the thread count.
+        let bad = trie
+            .events()
+            .par_iter()
+            .enumerate()
+            .skip(1)
+            .find_map_first(|(i, e)| check_event(e, &self.alphabet).err().map(|m| (i, m)));
+        if let Some((i, msg)) = bad {
+            let node = NodeId(i as u32);
+            return Err(LogError::usage(format!(
+                "trie node {i} ({}): {msg}",
+                trie.event_string(node).display(&self.alphabet)
+            ))
+            .with_path(self.final_path.display().to_string()));
         }
         Ok(())
     }
