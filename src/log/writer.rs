@@ -26,8 +26,12 @@
 //!   next to the log (`<log>.spill-<pid>-<n>`, raw f32 blocks: about the size of a raw log,
 //!   so the folder needs room for both until `finish` removes it); the writer keeps only a
 //!   few numbers per block (and one bit per pixel, to reject a pixel submitted twice).
-//!   `finish` reads the spill back through a memory map, one row of tiles at a time, and
-//!   holds one output block in memory.
+//!   `finish` reads the spill back through a memory map and encodes the output blocks in
+//!   parallel on the current rayon pool, in batches of about 2^20 entries per worker thread
+//!   ([`LogWriter::set_finish_batch`]) written in order before the next batch; the trie is
+//!   renumbered while the spill is decoded, and compressed while the first batch is
+//!   encoded. Memory beyond the map: the batch, plus a few bytes per pixel (its place in
+//!   the merged order) and the trie's arrays.
 //! - **Disjoint block ranges.** The format stores blocks in increasing, non-overlapping pixel
 //!   ranges. Row-range blocks are written as they were submitted; tiles, whose pixel-id ranges
 //!   interleave, are merged per row of tiles in pixel order and cut into as many row-range
