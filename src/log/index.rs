@@ -73,15 +73,28 @@ impl IndexKeys {
     /// Keys of `trie`'s nodes for prefix depth `depth` (the root is key 0; keys are numbered
     /// in the preorder of their first node).
     pub fn new(trie: &PathTrie, depth: u32) -> IndexKeys {
+        let packed: Option<Vec<u128>> = trie.events().par_iter().map(pack).collect();
+        match packed {
+            Some(p) => Self::with_events(trie, depth, |i| p[i]),
+            // Label ids too large to pack: the events themselves as map keys.
+            None => Self::with_events(trie, depth, |i| trie.events()[i]),
+        }
+    }
+
+    /// [`IndexKeys::new`] with `event(i)` standing for node `i`'s event (equal exactly when
+    /// the events are).
+    fn with_events<E: std::hash::Hash + Eq>(
+        trie: &PathTrie,
+        depth: u32,
+        event: impl Fn(usize) -> E,
+    ) -> IndexKeys {
         let parents = trie.parents();
-        let events = trie.events();
         let n = trie.len();
         let mut node_depth = vec![0u32; n];
         // Ancestor-or-self of each node at depth ≤ `depth`.
         let mut cut = vec![0u32; n];
         let mut of_node = vec![0u32; n];
-        let mut ids: rustc_hash::FxHashMap<(u32, bool, Event), u32> =
-            rustc_hash::FxHashMap::default();
+        let mut ids: rustc_hash::FxHashMap<(u32, bool, E), u32> = rustc_hash::FxHashMap::default();
         let mut count = 1u32;
         for i in 1..n {
             let p = parents[i] as usize;
@@ -96,7 +109,7 @@ impl IndexKeys {
                 cut[p]
             };
             // Paths whose parent is within the prefix depth keep a key of their own.
-            let key = (cut[p], cut[p] as usize != p, events[i]);
+            let key = (cut[p], cut[p] as usize != p, event(i));
             of_node[i] = *ids.entry(key).or_insert_with(|| {
                 count += 1;
                 count - 1
@@ -135,12 +148,37 @@ impl IndexKeys {
 
     /// CRC of the key column (little-endian u32 per node).
     fn crc(&self) -> u32 {
+        if cfg!(target_endian = "little") {
+            return crc32fast::hash(bytemuck::cast_slice(&self.of_node));
+        }
         let mut h = crc32fast::Hasher::new();
         for k in &self.of_node {
             h.update(&k.to_le_bytes());
         }
         h.finalize()
     }
+}
+
+/// An event as one number, if its label ids allow: type and scattering in the low byte,
+/// then each label as `id + 1` (0 for none) in 30 bits, so distinct events give distinct
+/// numbers. `None` for an id of 2^30 - 1 or more (label tables are far smaller).
+fn pack(e: &Event) -> Option<u128> {
+    let mut x = u128::from((e.ty as u8) << 3 | e.scatter as u8);
+    let labels = [
+        e.object.map(|o| o.0),
+        e.material.map(|m| m.0),
+        e.lobe.map(|m| m.0),
+        e.light.map(|l| l.0),
+    ];
+    for (k, v) in labels.into_iter().enumerate() {
+        let slot = match v {
+            None => 0,
+            Some(id) if id < (1 << 30) - 1 => id + 1,
+            Some(_) => return None,
+        };
+        x |= u128::from(slot) << (8 + 30 * k);
+    }
+    Some(x)
 }
 
 /// The index's header.
@@ -781,5 +819,48 @@ mod tests {
         // Depth 8: every node its own key.
         let all = IndexKeys::new(&trie, 8);
         assert_eq!(all.len(), trie.len());
+    }
+
+    /// Packed events key the map exactly as the events do; labels too large to pack use the
+    /// events themselves, with the same keys.
+    #[test]
+    fn packed_events_give_the_same_keys() {
+        use crate::event::{LightId, MaterialId, ObjectId};
+        // One trie of small label ids (packed), one with ids too large to pack (fallback).
+        for big in [false, true] {
+            let t = TrieBuilder::new();
+            let c = Event::camera();
+            let mut n = 0u32;
+            for o in 0..6u32 {
+                for m in 0..3u32 {
+                    let object = if big && o == 5 { u32::MAX - 1 } else { o };
+                    let hit = Event {
+                        object: Some(ObjectId(object)),
+                        material: Some(MaterialId(m)),
+                        ..ev(EventType::Reflect, Scatter::Diffuse)
+                    };
+                    let light = Event::light(Some(LightId(n % 4)));
+                    t.path(&[c, hit, light]);
+                    t.path(&[c, hit, hit, ev(EventType::Reflect, Scatter::Glossy), light]);
+                    n += 1;
+                }
+            }
+            let (trie, _) = t.finish();
+            assert_eq!(trie.events().iter().any(|e| pack(e).is_none()), big);
+            for depth in [1, 2, 3] {
+                let reference = IndexKeys::with_events(&trie, depth, |i| trie.events()[i]);
+                let keys = IndexKeys::new(&trie, depth);
+                assert_eq!(keys.of_nodes(), reference.of_nodes(), "depth {depth}");
+                assert_eq!(keys.len(), reference.len());
+                assert!(keys.len() > 10);
+            }
+            // Distinct events, distinct packings.
+            let small: Vec<&Event> = trie.events().iter().filter(|e| pack(e).is_some()).collect();
+            for a in &small {
+                for b in &small {
+                    assert_eq!(a == b, pack(a) == pack(b));
+                }
+            }
+        }
     }
 }

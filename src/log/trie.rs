@@ -12,6 +12,8 @@
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::{Mutex, RwLock};
 
+use rayon::prelude::*;
+
 use crate::event::{
     Alphabet, Event, EventString, EventType, LightId, MaterialId, ObjectId, Scatter, is_valid_kind,
 };
@@ -386,8 +388,78 @@ impl PathTrie {
 
     /// Decodes and validates the column encoding: preorder structure (every node's parent is
     /// on the path from the root to the node before it), valid events, label ids inside the
-    /// alphabet's tables. `offset` is the section's file offset, for errors.
+    /// alphabet's tables. `offset` is the section's file offset, for errors (which name the
+    /// first bad node, as a node-by-node decoding would).
     pub fn decode(b: &[u8], alphabet: &Alphabet, offset: u64) -> Result<PathTrie, LogError> {
+        if !b.len().is_multiple_of(21) || b.is_empty() {
+            return Self::decode_sequential(b, alphabet, offset);
+        }
+        let n = b.len() / 21;
+        let u32s = |start: usize, i: usize| {
+            u32::from_le_bytes(b[start + 4 * i..start + 4 * i + 4].try_into().expect("4"))
+        };
+        let (kinds, objs, mats, lobes, lights) = (4 * n, 5 * n, 9 * n, 13 * n, 17 * n);
+        // The structure, in one sequential pass over the parents (cheap); the events, the
+        // bulk of the work, in parallel. Any failure: the sequential decoding names it.
+        let parents: Vec<u32> = (0..n).map(|i| u32s(0, i)).collect();
+        let mut ok = parents[0] == u32::MAX && b[kinds] == 0xFF;
+        let mut path: Vec<u32> = vec![0];
+        for (i, &p) in parents.iter().enumerate().skip(1) {
+            while path.last().is_some_and(|&top| top != p) {
+                path.pop();
+            }
+            if path.is_empty() {
+                ok = false;
+                break;
+            }
+            path.push(i as u32);
+        }
+        let label = |start: usize, i: usize, len: usize| -> Result<Option<u32>, ()> {
+            match u32s(start, i) {
+                0 => Ok(None),
+                v if (v as usize) <= len => Ok(Some(v - 1)),
+                _ => Err(()),
+            }
+        };
+        let event = |i: usize| -> Result<Event, ()> {
+            if i == 0 {
+                return Ok(Event::camera());
+            }
+            let kind = b[kinds + i];
+            let ty = *EventType::ALL.get(usize::from(kind >> 3)).ok_or(())?;
+            let scatter = *Scatter::ALL.get(usize::from(kind & 7)).ok_or(())?;
+            if !is_valid_kind(ty, scatter) {
+                return Err(());
+            }
+            let e = Event {
+                ty,
+                scatter,
+                object: label(objs, i, alphabet.objects.len())?.map(ObjectId),
+                material: label(mats, i, alphabet.materials.len())?.map(MaterialId),
+                lobe: label(lobes, i, alphabet.materials.len())?.map(MaterialId),
+                light: label(lights, i, alphabet.lights.len())?.map(LightId),
+            };
+            e.validate().map_err(|_| ())?;
+            Ok(e)
+        };
+        let events: Result<Vec<Event>, ()> = if ok {
+            (0..n)
+                .into_par_iter()
+                .with_min_len(4096)
+                .map(event)
+                .collect()
+        } else {
+            Err(())
+        };
+        match events {
+            Ok(events) => Ok(PathTrie { parents, events }),
+            Err(()) => Self::decode_sequential(b, alphabet, offset),
+        }
+    }
+
+    /// [`PathTrie::decode`] node by node: the reference, and what names the first bad node
+    /// when the parallel decoding finds one.
+    fn decode_sequential(b: &[u8], alphabet: &Alphabet, offset: u64) -> Result<PathTrie, LogError> {
         if !b.len().is_multiple_of(21) || b.is_empty() {
             return Err(LogError::inconsistent(
                 format!("trie section of {} bytes is not 21 bytes per node", b.len()),
@@ -541,6 +613,54 @@ mod tests {
         broken[8..12].copy_from_slice(&5u32.to_le_bytes());
         assert!(PathTrie::decode(&broken, &a, 0).is_err());
         assert!(PathTrie::decode(&bytes[..bytes.len() - 1], &a, 0).is_err());
+    }
+
+    /// The parallel decoding gives the sequential one's result on intact and damaged bytes:
+    /// the same trie, or an error naming the same first bad node.
+    #[test]
+    fn parallel_decoding_equals_sequential() {
+        let mut a = Alphabet::new();
+        let ps = paths(&mut a);
+        let t = TrieBuilder::new();
+        let diffuse = Event::new(EventType::Reflect, Scatter::Diffuse);
+        let glossy = Event::new(EventType::Reflect, Scatter::Glossy);
+        for p in &ps {
+            // Many more nodes than one parallel chunk: chains of diffuse and glossy
+            // bounces (r's bits) under each path's first event, ending as the path does.
+            for r in 1..1500u32 {
+                let mut node = t.path(&p.events()[..1]);
+                for bit in 0..=r.ilog2() {
+                    node = t.child(node, if r >> bit & 1 == 1 { glossy } else { diffuse });
+                }
+                let _ = t.child(node, p.events()[p.events().len() - 1]);
+            }
+            t.path(p.events());
+        }
+        let (trie, _) = t.finish();
+        assert!(trie.len() > 5000, "{}", trie.len());
+        let bytes = trie.encode();
+        let same = |b: &[u8]| match (
+            PathTrie::decode(b, &a, 7),
+            PathTrie::decode_sequential(b, &a, 7),
+        ) {
+            (Ok(x), Ok(y)) => x == y,
+            (Err(x), Err(y)) => x.to_string() == y.to_string(),
+            _ => false,
+        };
+        assert!(same(&bytes));
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        for _ in 0..400 {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let mut b = bytes.clone();
+            let at = (x >> 11) as usize % b.len();
+            b[at] ^= 1 << ((x >> 3) % 8);
+            // A second flip later in the file: the first bad node must still be named.
+            let at2 = (at + 1 + (x >> 40) as usize % 1000).min(b.len() - 1);
+            b[at2] ^= 0x80;
+            assert!(same(&b), "flips at {at} and {at2}");
+        }
     }
 
     #[test]
