@@ -497,6 +497,23 @@ fn read_front(
     })
 }
 
+/// Reads one byte of every block header the index section (at `index_offset`, before
+/// `limit`) points to, so that their pages of a memory-mapped log are in before they are
+/// checked one by one. Does nothing if the index does not decode.
+fn touch_block_headers(b: &[u8], index_offset: u64, limit: u64) {
+    let Ok((bytes, _)) = read_section(b, index_offset, limit, SECTION_INDEX, "index") else {
+        return;
+    };
+    let Ok(index) = decode_index(&bytes, index_offset) else {
+        return;
+    };
+    index.par_iter().with_min_len(64).for_each(|e| {
+        if let Some(&byte) = b.get(e.offset as usize) {
+            std::hint::black_box(byte);
+        }
+    });
+}
+
 /// Decodes the index section's bytes.
 pub(crate) fn decode_index(bytes: &[u8], offset: u64) -> Result<Vec<BlockIndexEntry>, LogError> {
     let bad = |m: String| LogError::inconsistent(m, offset);
@@ -658,7 +675,13 @@ impl LogReader {
                  index {ix}, footer {footer_offset}) are not in order"
             ));
         }
-        let front = read_front(b, Some(footer.trie_offset), footer.first_block_offset)?;
+        // While the trie decodes, the pages of the block headers are faulted in (in
+        // parallel; a hint only: the checks below read and report them in order).
+        let (front, ()) = rayon::join(
+            || read_front(b, Some(footer.trie_offset), footer.first_block_offset),
+            || touch_block_headers(b, footer.index_offset, footer_offset),
+        );
+        let front = front?;
         if align_up(front.trie_end) != footer.first_block_offset {
             return Err(LogError::inconsistent(
                 format!(
