@@ -814,6 +814,12 @@ def format_report(r: dict) -> str:
             row.append(pct(overhead(r, d)))
         rows.append(row)
     out.append(table(heads, rows))
+    pl = r["renderers"].get("pathlog", {}).get("per_depth")
+    if pl:
+        fin = {d: (pl.get(str(d), {}).get("json") or {}).get("log_finish_seconds") for d in depths}
+        if all(isinstance(v, (int, float)) for v in fin.values()):
+            out.append("pathlog: of its render time, finishing the log took (s): " + ", ".join(
+                f"d{d} {fin[d]:.3f}" for d in depths))
     llvm = r["renderers"].get("llvm_ad_rgb", {}).get("per_depth")
     if llvm:
         out.append("llvm_ad_rgb first render incl. JIT (s): " + ", ".join(
