@@ -318,6 +318,10 @@ pub fn encode_block(
         put_varint(&mut seg[0], p.entries.len() as u64);
     }
     seg[1].reserve(n_entries * node_width);
+    seg[2].reserve(n_entries * if colour == ColourCodec::F32 { 12 } else { 6 });
+    if mode == LogMode::Samples {
+        seg[3].reserve(n_entries * 4);
+    }
     let mut n_escapes = 0u32;
     let mut k = 0u32;
     for p in pixels {
@@ -376,14 +380,26 @@ pub fn encode_block(
         sizes.stored[i] = s.len() as u64;
         stored.push(s);
     }
-    let mut payload = vec![0u8; DIRECTORY_LEN];
-    for (i, s) in stored.iter().enumerate() {
-        payload[i * 8..i * 8 + 8].copy_from_slice(&(s.len() as u64).to_le_bytes());
-    }
+    // The block in one buffer: header (filled in last), directory, segments each padded to
+    // the alignment (the payload starts aligned: the header is a multiple of it).
+    let payload_len: usize = DIRECTORY_LEN
+        + stored
+            .iter()
+            .map(|s| align_up(s.len() as u64) as usize)
+            .sum::<usize>();
+    let mut out = Vec::with_capacity(BLOCK_HEADER_LEN + payload_len);
+    out.resize(BLOCK_HEADER_LEN, 0);
     for s in &stored {
-        payload.extend_from_slice(s);
-        payload.resize(align_up(payload.len() as u64) as usize, 0);
+        out.extend_from_slice(&(s.len() as u64).to_le_bytes());
     }
+    out.resize(BLOCK_HEADER_LEN + DIRECTORY_LEN, 0);
+    for s in &stored {
+        out.extend_from_slice(s);
+        let padded = BLOCK_HEADER_LEN + align_up((out.len() - BLOCK_HEADER_LEN) as u64) as usize;
+        out.resize(padded, 0);
+    }
+    debug_assert_eq!(out.len(), BLOCK_HEADER_LEN + payload_len);
+    let payload = &out[BLOCK_HEADER_LEN..];
     let header = BlockHeader {
         index,
         codec: codec.tag(),
@@ -404,11 +420,9 @@ pub fn encode_block(
         raw_len: sizes.raw.iter().sum(),
         n_escapes,
         pixel_col_len: seg[0].len() as u32,
-        payload_crc: crc32(&payload),
+        payload_crc: crc32(payload),
     };
-    let mut out = Vec::with_capacity(BLOCK_HEADER_LEN + payload.len());
-    out.extend_from_slice(&header.to_bytes());
-    out.extend_from_slice(&payload);
+    out[..BLOCK_HEADER_LEN].copy_from_slice(&header.to_bytes());
     (out, sizes)
 }
 
