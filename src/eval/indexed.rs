@@ -136,6 +136,113 @@ fn one_record(
     });
 }
 
+/// Sums a pixel of at most [`FEW`] records for `K` ≤ [`super::DIRECT_MAX`] expressions (one
+/// bit word per key in `rows`), in registers: the beauty (RGB, entries), each expression's
+/// sum (a record masked out by a bitwise AND adds +0.0, which changes no sum: these start at
+/// +0.0 and never become -0.0), and the mask of expressions some record belongs to. The same
+/// f64 additions in the same order as [`PixelPass::accumulate_few`].
+#[inline(always)]
+fn few_sums<const K: usize, Key: Copy + Into<u32>>(
+    ks: &[Key],
+    cs: &[[f32; 3]],
+    ns: &[u32],
+    rows: &[u64],
+) -> ([f64; 4], [[f64; 4]; K], u64) {
+    let mut b = [0.0f64; 4];
+    let mut a = [[0.0f64; 4]; K];
+    let mut any = 0u64;
+    for ((k, c), n) in ks.iter().zip(cs).zip(ns) {
+        let m = rows.get((*k).into() as usize).copied().unwrap_or(0);
+        any |= m;
+        let v = [
+            f64::from(c[0]),
+            f64::from(c[1]),
+            f64::from(c[2]),
+            f64::from(*n),
+        ];
+        for l in 0..4 {
+            b[l] += v[l];
+        }
+        for (e, ae) in a.iter_mut().enumerate() {
+            let mask = 0u64.wrapping_sub((m >> e) & 1);
+            for l in 0..4 {
+                ae[l] += f64::from_bits(v[l].to_bits() & mask);
+            }
+        }
+    }
+    (b, a, any & ((1u64 << K) - 1))
+}
+
+/// Writes a pixel summed by [`few_sums`]: what [`PixelPass::put`] writes and counts for the
+/// same sums (entries counted).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn put_few<const K: usize>(
+    out: &mut BlockOut<'_, '_>,
+    local: usize,
+    b: [f64; 4],
+    a: [[f64; 4]; K],
+    touched: u64,
+    scale: f64,
+    st: &mut BlockStats,
+) {
+    let Some((beauty, layers)) = out.slices.split_last_mut() else {
+        return;
+    };
+    let put = |a: &[f64; 4]| -> ([f32; 3], f64) {
+        let v = [a[0] * scale, a[1] * scale, a[2] * scale];
+        ([v[0] as f32, v[1] as f32, v[2] as f32], super::luminance(v))
+    };
+    if b[3] > 0.0 {
+        let (v, l) = put(&b);
+        if let Some(p) = beauty.get_mut(local) {
+            *p = v;
+        }
+        st.beauty_energy += l;
+    }
+    for (e, ae) in a.iter().enumerate() {
+        if (touched >> e) & 1 == 0 || ae[3] <= 0.0 {
+            continue;
+        }
+        let (v, l) = put(ae);
+        if let Some(p) = layers.get_mut(e).and_then(|s| s.get_mut(local)) {
+            *p = v;
+        }
+        if let Some(x) = st.energy.get_mut(e) {
+            *x += l;
+        }
+        if let Some(x) = st.entries.get_mut(e) {
+            *x += ae[3] as u64;
+        }
+    }
+}
+
+/// A pixel of 2 to [`FEW`] records for `K` ≤ [`super::DIRECT_MAX`] expressions, summed in
+/// registers; false (nothing written) when some record is not finite.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn few_direct<const K: usize, Key: Copy + Into<u32>>(
+    out: &mut BlockOut<'_, '_>,
+    local: usize,
+    ks: &[Key],
+    cs: &[[f32; 3]],
+    ns: &[u32],
+    rows: &[u64],
+    samples: u32,
+    st: &mut BlockStats,
+) -> bool {
+    let (b, a, touched) = few_sums::<K, Key>(ks, cs, ns, rows);
+    // Finite f32 records cannot overflow an f64 sum: a non-finite sum means a non-finite
+    // record, which the general path skips and counts.
+    if !b[..3].iter().all(|v| v.is_finite()) {
+        return false;
+    }
+    st.all_entries += ns.iter().map(|&n| u64::from(n)).sum::<u64>();
+    let scale = out.scale(samples, true, st);
+    put_few::<K>(out, local, b, a, touched, scale, st);
+    true
+}
+
 /// Whether a pixel's keys `ks` include one where some expression is not decided.
 fn holds_undecided<K: Copy + Into<u32>>(ks: &[K], undecided: &[bool]) -> bool {
     ks.iter()
@@ -183,6 +290,13 @@ fn indexed_block<K: Copy + Into<u32>>(
     let mut buf = Vec::new();
     let colours = iv.colours_f32();
     let samples: Cow<'_, [u32]> = iv.samples.clone().unwrap_or(Cow::Borrowed(&[]));
+    // Up to DIRECT_MAX expressions of one bit word: few-record pixels summed in registers.
+    let direct = if key_m.words == 1 && key_m.exprs <= super::DIRECT_MAX {
+        key_m.exprs
+    } else {
+        0
+    };
+    let rows = &key_m.bits[..];
     for (i, span) in iv.pixels.iter().enumerate() {
         let (s, e) = (span.start as usize, (span.start + span.len) as usize);
         let (Some(ks), Some(cs), Some(ns)) =
@@ -235,6 +349,50 @@ fn indexed_block<K: Copy + Into<u32>>(
                         &mut st,
                     );
                 }
+                _ if ks.len() <= FEW
+                    && match direct {
+                        1 => few_direct::<1, K>(
+                            &mut out,
+                            local,
+                            ks,
+                            cs,
+                            ns,
+                            rows,
+                            span.samples,
+                            &mut st,
+                        ),
+                        2 => few_direct::<2, K>(
+                            &mut out,
+                            local,
+                            ks,
+                            cs,
+                            ns,
+                            rows,
+                            span.samples,
+                            &mut st,
+                        ),
+                        3 => few_direct::<3, K>(
+                            &mut out,
+                            local,
+                            ks,
+                            cs,
+                            ns,
+                            rows,
+                            span.samples,
+                            &mut st,
+                        ),
+                        4 => few_direct::<4, K>(
+                            &mut out,
+                            local,
+                            ks,
+                            cs,
+                            ns,
+                            rows,
+                            span.samples,
+                            &mut st,
+                        ),
+                        _ => false,
+                    } => {}
                 _ if ks.len() <= FEW => {
                     let beauty = kpass.accumulate_few(ks, cs, Column(ns), &mut st);
                     let scale = out.scale(span.samples, true, &mut st);

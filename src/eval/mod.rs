@@ -287,11 +287,8 @@ impl NodeMatches {
     /// Per expression, how many nodes that end a complete path (L, O, B) it accepts.
     pub fn paths_matched(&self, trie: &PathTrie) -> Vec<u64> {
         let mut out = vec![0u64; self.exprs];
-        for n in 1..self.nodes() {
-            if !trie.is_terminal(NodeId(n as u32)) {
-                continue;
-            }
-            for (w, &word) in self.row(n).iter().enumerate() {
+        for &n in trie.terminals() {
+            for (w, &word) in self.row(n as usize).iter().enumerate() {
                 let mut m = word;
                 while m != 0 {
                     let k = w * 64 + m.trailing_zeros() as usize;
@@ -559,7 +556,7 @@ fn run_pass(
     let mut images: Vec<Vec<[f32; 3]>> = (0..=k)
         .map(|i| {
             if i < k || opts.beauty_image {
-                vec![[0.0f32; 3]; npix]
+                zeroed_image(npix)
             } else {
                 Vec::new()
             }
@@ -661,6 +658,14 @@ fn run_pass(
             ..u
         }),
     })
+}
+
+/// An image of `npix` black pixels, zeroed by every thread of the pool (an allocator
+/// reusing freed memory zeroes a large `vec!` on one thread, serially before the pass).
+fn zeroed_image(npix: usize) -> Vec<[f32; 3]> {
+    let mut v = Vec::with_capacity(npix);
+    v.par_extend(rayon::iter::repeat_n([0.0f32; 3], npix).with_min_len(1 << 16));
+    v
 }
 
 /// The pixels of the rendered window (crop or whole image) that no block's pixel range

@@ -269,7 +269,7 @@ impl TrieBuilder {
             let o = old as usize;
             stack.extend(kids[first[o]..first[o + 1]].iter().rev());
         }
-        (PathTrie { parents, events }, perm)
+        (PathTrie::from_columns(parents, events), perm)
     }
 }
 
@@ -280,9 +280,24 @@ pub struct PathTrie {
     parents: Vec<u32>,
     /// `events[0]` is a placeholder for the root.
     events: Vec<Event>,
+    /// The nodes that end a path (L, O, B), in id order: evaluators count matched paths
+    /// per pass, and this list is a fraction of the events' bytes.
+    terminals: Vec<u32>,
 }
 
 impl PathTrie {
+    fn from_columns(parents: Vec<u32>, events: Vec<Event>) -> PathTrie {
+        let terminals = (1..events.len())
+            .filter(|&i| events[i].ty.is_terminator())
+            .map(|i| i as u32)
+            .collect();
+        PathTrie {
+            parents,
+            events,
+            terminals,
+        }
+    }
+
     pub fn len(&self) -> usize {
         self.parents.len()
     }
@@ -349,9 +364,12 @@ impl PathTrie {
 
     /// Number of nodes that end a path.
     pub fn terminal_count(&self) -> usize {
-        (1..self.len())
-            .filter(|&i| self.events[i].ty.is_terminator())
-            .count()
+        self.terminals.len()
+    }
+
+    /// The nodes that end a path, in increasing id order.
+    pub fn terminals(&self) -> &[u32] {
+        &self.terminals
     }
 
     /// Column encoding (little-endian): parents `u32 × n`, kinds `u8 × n`
@@ -452,7 +470,7 @@ impl PathTrie {
             Err(())
         };
         match events {
-            Ok(events) => Ok(PathTrie { parents, events }),
+            Ok(events) => Ok(PathTrie::from_columns(parents, events)),
             Err(()) => Self::decode_sequential(b, alphabet, offset),
         }
     }
@@ -538,7 +556,7 @@ impl PathTrie {
             parents.push(p);
             events.push(e);
         }
-        Ok(PathTrie { parents, events })
+        Ok(PathTrie::from_columns(parents, events))
     }
 }
 
