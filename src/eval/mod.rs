@@ -1036,6 +1036,7 @@ impl<'m> PixelPass<'m> {
     /// Adds one pixel's entries (ids `ns` into the table, colours `cs`) to the expressions'
     /// accumulators and returns the beauty sum (RGB, count). Non-finite entries are skipped
     /// and counted in `st`; `st.all_entries` counts every entry.
+    #[inline(always)]
     fn accumulate<N: Copy + Into<u32>, C: Counts>(
         &mut self,
         ns: &[N],
@@ -1153,6 +1154,7 @@ impl<'m> PixelPass<'m> {
     /// Writes the accumulated pixel at `local` (scaled by `scale`) into the beauty slice and
     /// the slices of the expressions it touched, adds its energy to `st` (and its entry
     /// counts, when `count_entries`), and clears the accumulators.
+    #[inline(always)]
     fn put(
         &mut self,
         out: &mut BlockOut<'_, '_>,
@@ -1223,6 +1225,10 @@ fn run_block<N: Copy + Into<u32>>(
         let Some(local) = out.local(span.pixel.0) else {
             continue;
         };
+        if ns.is_empty() {
+            // Nothing to add or write: the pixel stays black, its figures unchanged.
+            continue;
+        }
         let beauty = pass.accumulate(ns, cs, Ones, &mut st);
         let scale = out.scale(span.samples, !ns.is_empty(), &mut st);
         pass.put(&mut out, local, beauty, scale, &mut st, true);

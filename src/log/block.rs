@@ -487,6 +487,18 @@ fn zstd_decompress(src: &[u8], capacity: usize) -> std::io::Result<Vec<u8>> {
     })
 }
 
+/// [`get_varint`] with the one-byte case (most pixel-column values) inline.
+#[inline(always)]
+fn varint(b: &[u8], pos: &mut usize) -> Option<u64> {
+    match b.get(*pos) {
+        Some(&x) if x < 0x80 => {
+            *pos += 1;
+            Some(u64::from(x))
+        }
+        _ => get_varint(b, pos),
+    }
+}
+
 fn pod_column<'a, T: bytemuck::Pod>(bytes: Cow<'a, [u8]>) -> Cow<'a, [T]> {
     match bytes {
         Cow::Borrowed(b) => match bytemuck::try_cast_slice(b) {
@@ -657,9 +669,9 @@ impl<'a> BlockView<'a> {
         let mut start: u64 = 0;
         for k in 0..header.n_pixels {
             let bad = || inconsistent(format!("pixel column cut off or malformed at pixel {k}"));
-            let delta = get_varint(&pix_bytes, &mut pos).ok_or_else(bad)?;
-            let samples = get_varint(&pix_bytes, &mut pos).ok_or_else(bad)?;
-            let len = get_varint(&pix_bytes, &mut pos).ok_or_else(bad)?;
+            let delta = varint(&pix_bytes, &mut pos).ok_or_else(bad)?;
+            let samples = varint(&pix_bytes, &mut pos).ok_or_else(bad)?;
+            let len = varint(&pix_bytes, &mut pos).ok_or_else(bad)?;
             let pixel = prev.saturating_add(delta);
             if (k > 0 && delta == 0)
                 || pixel >= u64::from(pixels)
