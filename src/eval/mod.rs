@@ -556,7 +556,7 @@ fn run_pass(
     let mut images: Vec<Vec<[f32; 3]>> = (0..=k)
         .map(|i| {
             if i < k || opts.beauty_image {
-                zeroed_image(npix)
+                vec![[0.0f32; 3]; npix]
             } else {
                 Vec::new()
             }
@@ -658,14 +658,6 @@ fn run_pass(
             ..u
         }),
     })
-}
-
-/// An image of `npix` black pixels, zeroed by every thread of the pool (an allocator
-/// reusing freed memory zeroes a large `vec!` on one thread, serially before the pass).
-fn zeroed_image(npix: usize) -> Vec<[f32; 3]> {
-    let mut v = Vec::with_capacity(npix);
-    v.par_extend(rayon::iter::repeat_n([0.0f32; 3], npix).with_min_len(1 << 16));
-    v
 }
 
 /// The pixels of the rendered window (crop or whole image) that no block's pixel range
