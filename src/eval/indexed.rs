@@ -99,6 +99,7 @@ const FEW: usize = 4;
 /// Writes a pixel holding one finite record `c` (summing `n` entries) of a key whose
 /// expressions are `row`: the value [`PixelPass::put`] would write, to the beauty and to each
 /// of those expressions, with the same figures.
+#[inline(always)]
 fn one_record(
     out: &mut BlockOut<'_, '_>,
     local: usize,
@@ -297,7 +298,15 @@ fn indexed_block<K: Copy + Into<u32>>(
         0
     };
     let rows = &key_m.bits[..];
+    let columns = ks_all.len().min(colours.len()).min(samples.len());
     for (i, span) in iv.pixels.iter().enumerate() {
+        if span.len == 0 {
+            // Nothing reached the pixel (nor any undecided key): every image stays 0.
+            if span.start as usize <= columns && out.local(span.pixel.0).is_some() {
+                st.pixels_from_index += 1;
+            }
+            continue;
+        }
         let (s, e) = (span.start as usize, (span.start + span.len) as usize);
         let (Some(ks), Some(cs), Some(ns)) =
             (ks_all.get(s..e), colours.get(s..e), samples.get(s..e))
@@ -436,16 +445,23 @@ pub fn evaluate_indexed(
             ),
         });
     }
-    let (key_m, undecided) = key_tables(matches, index.keys());
-    let any_undecided = undecided.iter().any(|&u| u);
-    let block_fn = |b: usize, slices: &mut [&mut [[f32; 3]]]| -> Result<BlockStats, LogError> {
+    let prepare = || {
+        let (key_m, undecided) = key_tables(matches, index.keys());
+        let any_undecided = undecided.iter().any(|&u| u);
+        (key_m, undecided, any_undecided)
+    };
+    let block_fn = |tables: &(NodeMatches, Vec<bool>, bool),
+                    b: usize,
+                    slices: &mut [&mut [[f32; 3]]]|
+     -> Result<BlockStats, LogError> {
+        let (key_m, undecided, any_undecided) = (&tables.0, &tables.1[..], tables.2);
         let iv = index.block(b)?;
         // A block where most pixels hold an undecided key is cheaper from the log alone (the
         // same result) than pixel by pixel from both.
         let from_log = match &iv.nodes {
             _ if !any_undecided => 0,
-            NodeColumn::U16(ks) => undecided_pixels(&iv, &ks[..], &undecided),
-            NodeColumn::U32(ks) => undecided_pixels(&iv, &ks[..], &undecided),
+            NodeColumn::U16(ks) => undecided_pixels(&iv, &ks[..], undecided),
+            NodeColumn::U32(ks) => undecided_pixels(&iv, &ks[..], undecided),
         };
         if from_log * 2 > iv.pixels.len() {
             let view = reader.block(b)?;
@@ -464,8 +480,8 @@ pub fn evaluate_indexed(
                 b,
                 &iv,
                 &ks[..],
-                &key_m,
-                &undecided,
+                key_m,
+                undecided,
                 any_undecided,
                 matches,
                 slices,
@@ -476,8 +492,8 @@ pub fn evaluate_indexed(
                 b,
                 &iv,
                 &ks[..],
-                &key_m,
-                &undecided,
+                key_m,
+                undecided,
                 any_undecided,
                 matches,
                 slices,
@@ -485,13 +501,15 @@ pub fn evaluate_indexed(
             ),
         }
     };
-    let usage = IndexUse {
-        path: index.path().display().to_string(),
-        depth: index.header().depth,
-        keys: index.keys().len() as u64,
-        undecided_keys: undecided.iter().filter(|&&u| u).count() as u64,
-        pixels_from_index: 0,
-        pixels_from_log: 0,
+    let usage = |tables: &(NodeMatches, Vec<bool>, bool)| {
+        Some(IndexUse {
+            path: index.path().display().to_string(),
+            depth: index.header().depth,
+            keys: index.keys().len() as u64,
+            undecided_keys: tables.1.iter().filter(|&&u| u).count() as u64,
+            pixels_from_index: 0,
+            pixels_from_log: 0,
+        })
     };
-    run_pass(reader, set, matches, opts, &block_fn, Some(usage))
+    run_pass(reader, set, matches, opts, prepare, &block_fn, usage)
 }

@@ -514,7 +514,8 @@ pub fn evaluate_with(
         let first = reader.blocks()[b].first_pixel;
         Ok(eval_block(&view, matches, first, slices, opts.normalise))
     };
-    run_pass(reader, set, matches, opts, &flat, None)
+    let flat = |_: &(), b: usize, slices: &mut [&mut [[f32; 3]]]| flat(b, slices);
+    run_pass(reader, set, matches, opts, || (), &flat, |_| None)
 }
 
 /// How an evaluation used a path-space index.
@@ -533,19 +534,23 @@ pub struct IndexUse {
     pub pixels_from_log: u64,
 }
 
-/// The per-block work of an evaluation: fills the block's image slices, returns its figures.
-type BlockFn<'a> =
-    dyn Fn(usize, &mut [&mut [[f32; 3]]]) -> Result<BlockStats, LogError> + Sync + 'a;
+/// The per-block work of an evaluation: fills the block's image slices, returns its figures
+/// (given what the pass's `prepare` made).
+type BlockFn<'a, T> =
+    dyn Fn(&T, usize, &mut [&mut [[f32; 3]]]) -> Result<BlockStats, LogError> + Sync + 'a;
 
-/// Allocates the images, runs `block_fn` over every block in parallel and gathers the
-/// figures. `matches` is the trie's node table (for the distinct paths matched).
-fn run_pass(
+/// Allocates the images while `prepare` (the blocks' shared tables) and the count of matched
+/// paths run on another thread (all three are serial work before the blocks), runs
+/// `block_fn` over every block in parallel and gathers the figures. `matches` is the trie's
+/// node table (for the distinct paths matched); `index` makes the index figures, if any.
+fn run_pass<T: Send + Sync>(
     reader: &LogReader,
     set: &LpeSet,
     matches: &NodeMatches,
     opts: &EvalOptions,
-    block_fn: &BlockFn<'_>,
-    index: Option<IndexUse>,
+    prepare: impl FnOnce() -> T + Send,
+    block_fn: &BlockFn<'_, T>,
+    index: impl FnOnce(&T) -> Option<IndexUse>,
 ) -> Result<Evaluation, EvalError> {
     let log = log_name(reader);
     let info = &reader.header().info;
@@ -553,15 +558,21 @@ fn run_pass(
     let npix = reader.image_pixels() as usize;
     let k = set.len();
     // The last image is the beauty's (empty when not kept: its slices are then empty too).
-    let mut images: Vec<Vec<[f32; 3]>> = (0..=k)
-        .map(|i| {
-            if i < k || opts.beauty_image {
-                vec![[0.0f32; 3]; npix]
-            } else {
-                Vec::new()
-            }
-        })
-        .collect();
+    let (mut images, (prepared, paths)) = rayon::join(
+        || -> Vec<Vec<[f32; 3]>> {
+            (0..=k)
+                .map(|i| {
+                    if i < k || opts.beauty_image {
+                        vec![[0.0f32; 3]; npix]
+                    } else {
+                        Vec::new()
+                    }
+                })
+                .collect()
+        },
+        || (prepare(), matches.paths_matched(reader.trie())),
+    );
+    let index = index(&prepared);
 
     // Cut every image into one disjoint slice per block (blocks are in pixel order).
     let blocks = reader.blocks();
@@ -600,14 +611,13 @@ fn run_pass(
 
     let results: Vec<Result<BlockStats, LogError>> = work
         .into_par_iter()
-        .map(|(b, mut slices)| block_fn(b, &mut slices))
+        .map(|(b, mut slices)| block_fn(&prepared, b, &mut slices))
         .collect();
     let mut total = BlockStats::new(k);
     for r in results {
         total.add(&r?);
     }
 
-    let paths = matches.paths_matched(reader.trie());
     let share = |e: f64| {
         if total.beauty_energy != 0.0 {
             e / total.beauty_energy
