@@ -1203,6 +1203,74 @@ impl<'m> PixelPass<'m> {
     }
 }
 
+/// A pixel of the flat pass for one expression and at most two classes (none, and the
+/// expression): [`PixelPass::accumulate`] then [`PixelPass::put`], bit for bit, without
+/// their loops over classes and expressions. The class sums are formed as `spread` forms
+/// them; both are added to the beauty in class order (a class without entries sums to +0.0,
+/// which changes no sum: the beauty starts at +0.0, so it is never -0.0), and the
+/// expression's sum is class 1's (0.0 + s in `spread`, equal to s for the same reason).
+/// False, with the banks cleared but nothing counted or written, when the beauty is not
+/// finite: [`PixelPass::accumulate`] then redoes the pixel from its entries.
+#[inline(always)]
+fn one_expression_pixel<N: Copy + Into<u32>>(
+    pass: &mut PixelPass<'_>,
+    out: &mut BlockOut<'_, '_>,
+    local: usize,
+    ns: &[N],
+    cs: &[[f32; 3]],
+    samples: u32,
+    st: &mut BlockStats,
+) -> bool {
+    let m = pass.m;
+    let sums = &mut pass.sc.sums;
+    accumulate_small(ns, cs, Ones, &m.class, sums);
+    let mut s = [[0.0f64; 4]; 2];
+    for (cl, sc) in s.iter_mut().enumerate() {
+        if let Some(banks) = sums.get_mut(cl * BANKS..(cl + 1) * BANKS) {
+            for b in banks.iter_mut() {
+                add_sum(sc, b);
+                *b = [0.0; 4];
+            }
+        }
+    }
+    let mut beauty = [0.0f64; 4];
+    add_sum(&mut beauty, &s[0]);
+    add_sum(&mut beauty, &s[1]);
+    if !beauty[..3].iter().all(|v| v.is_finite()) {
+        return false;
+    }
+    st.all_entries += ns.len() as u64;
+    let scale = out.scale(samples, true, st);
+    let Some((beauty_slice, layers)) = out.slices.split_last_mut() else {
+        return true;
+    };
+    let put = |a: &[f64; 4]| -> ([f32; 3], f64) {
+        let v = [a[0] * scale, a[1] * scale, a[2] * scale];
+        ([v[0] as f32, v[1] as f32, v[2] as f32], luminance(v))
+    };
+    if beauty[3] > 0.0 {
+        let (v, l) = put(&beauty);
+        if let Some(px) = beauty_slice.get_mut(local) {
+            *px = v;
+        }
+        st.beauty_energy += l;
+    }
+    let a = s[1];
+    if a[3] > 0.0 {
+        let (v, l) = put(&a);
+        if let Some(px) = layers.first_mut().and_then(|s| s.get_mut(local)) {
+            *px = v;
+        }
+        if let Some(e) = st.energy.first_mut() {
+            *e += l;
+        }
+        if let Some(e) = st.entries.first_mut() {
+            *e += a[3] as u64;
+        }
+    }
+    true
+}
+
 fn run_block<N: Copy + Into<u32>>(
     nodes: &[N],
     colours: &[[f32; 3]],
@@ -1218,6 +1286,7 @@ fn run_block<N: Copy + Into<u32>>(
     }
     let mut out = BlockOut::new(slices, &view.header, first, normalise);
     let mut pass = PixelPass::new(m);
+    let one_of_two = m.exprs == 1 && m.inner_loop() == InnerLoop::Classes && m.class_count() <= 2;
     for span in &view.pixels {
         let start = span.start as usize;
         let end = start + span.len as usize;
@@ -1229,6 +1298,11 @@ fn run_block<N: Copy + Into<u32>>(
         };
         if ns.is_empty() {
             // Nothing to add or write: the pixel stays black, its figures unchanged.
+            continue;
+        }
+        if one_of_two
+            && one_expression_pixel(&mut pass, &mut out, local, ns, cs, span.samples, &mut st)
+        {
             continue;
         }
         let beauty = pass.accumulate(ns, cs, Ones, &mut st);
