@@ -20,7 +20,7 @@ use crate::lpe::LpeSet;
 
 use super::{
     BlockOut, BlockStats, Column, EvalError, EvalOptions, Evaluation, IndexUse, NodeMatches, Ones,
-    PixelPass, check_inputs, log_name, run_pass,
+    PixelPass, add_masked, check_inputs, log_name, run_pass,
 };
 
 /// Per key: the expressions that accept every node of the key (as a match table over keys),
@@ -161,15 +161,7 @@ fn few_sums<const K: usize, Key: Copy + Into<u32>>(
             f64::from(c[2]),
             f64::from(*n),
         ];
-        for l in 0..4 {
-            b[l] += v[l];
-        }
-        for (e, ae) in a.iter_mut().enumerate() {
-            let mask = 0u64.wrapping_sub((m >> e) & 1);
-            for l in 0..4 {
-                ae[l] += f64::from_bits(v[l].to_bits() & mask);
-            }
-        }
+        add_masked(&mut b, &mut a, &v, m);
     }
     (b, a, any & ((1u64 << K) - 1))
 }
@@ -292,10 +284,23 @@ fn indexed_block<K: Copy + Into<u32>>(
     let colours = iv.colours_f32();
     let samples: Cow<'_, [u32]> = iv.samples.clone().unwrap_or(Cow::Borrowed(&[]));
     // Up to DIRECT_MAX expressions of one bit word: few-record pixels summed in registers.
-    let direct = if key_m.words == 1 && key_m.exprs <= super::DIRECT_MAX {
-        key_m.exprs
-    } else {
-        0
+    const _: () = assert!(super::DIRECT_MAX == 4, "one few_direct arm per K below");
+    type FewFn<K> = fn(
+        &mut BlockOut<'_, '_>,
+        usize,
+        &[K],
+        &[[f32; 3]],
+        &[u32],
+        &[u64],
+        u32,
+        &mut BlockStats,
+    ) -> bool;
+    let direct: Option<FewFn<K>> = match (key_m.words, key_m.exprs) {
+        (1, 1) => Some(few_direct::<1, K>),
+        (1, 2) => Some(few_direct::<2, K>),
+        (1, 3) => Some(few_direct::<3, K>),
+        (1, 4) => Some(few_direct::<4, K>),
+        _ => None,
     };
     let rows = &key_m.bits[..];
     let columns = ks_all.len().min(colours.len()).min(samples.len());
@@ -359,49 +364,9 @@ fn indexed_block<K: Copy + Into<u32>>(
                     );
                 }
                 _ if ks.len() <= FEW
-                    && match direct {
-                        1 => few_direct::<1, K>(
-                            &mut out,
-                            local,
-                            ks,
-                            cs,
-                            ns,
-                            rows,
-                            span.samples,
-                            &mut st,
-                        ),
-                        2 => few_direct::<2, K>(
-                            &mut out,
-                            local,
-                            ks,
-                            cs,
-                            ns,
-                            rows,
-                            span.samples,
-                            &mut st,
-                        ),
-                        3 => few_direct::<3, K>(
-                            &mut out,
-                            local,
-                            ks,
-                            cs,
-                            ns,
-                            rows,
-                            span.samples,
-                            &mut st,
-                        ),
-                        4 => few_direct::<4, K>(
-                            &mut out,
-                            local,
-                            ks,
-                            cs,
-                            ns,
-                            rows,
-                            span.samples,
-                            &mut st,
-                        ),
-                        _ => false,
-                    } => {}
+                    && direct.is_some_and(|few| {
+                        few(&mut out, local, ks, cs, ns, rows, span.samples, &mut st)
+                    }) => {}
                 _ if ks.len() <= FEW => {
                     let beauty = kpass.accumulate_few(ks, cs, Column(ns), &mut st);
                     let scale = out.scale(span.samples, true, &mut st);

@@ -870,6 +870,22 @@ fn accumulate_flagged<N: Copy + Into<u32>, C: Counts>(
 /// Most expressions accumulated in registers by [`direct_pixel`].
 const DIRECT_MAX: usize = 4;
 
+/// Adds `v` (RGB and an entry count) to the beauty sum `b` and, masked by the bits of `m`, to
+/// each expression's sum `a[e]`: a masked-out value becomes +0.0 by a bitwise AND (no branch
+/// on the data), which changes no sum that starts at +0.0.
+#[inline(always)]
+fn add_masked<const K: usize>(b: &mut [f64; 4], a: &mut [[f64; 4]; K], v: &[f64; 4], m: u64) {
+    for l in 0..4 {
+        b[l] += v[l];
+    }
+    for (e, ae) in a.iter_mut().enumerate() {
+        let mask = 0u64.wrapping_sub((m >> e) & 1);
+        for l in 0..4 {
+            ae[l] += f64::from_bits(v[l].to_bits() & mask);
+        }
+    }
+}
+
 /// One pixel's entries for `K` ≤ [`DIRECT_MAX`] expressions (one bit word per node): every
 /// entry goes to the beauty and, masked by its bits (a bitwise AND, so even a NaN in a
 /// non-matching entry stays out), to each expression — no branch on the data, accumulators
@@ -896,15 +912,7 @@ fn direct_pixel<const K: usize, N: Copy + Into<u32>, C: Counts>(
             f64::from(c[2]),
             counts.at(i),
         ];
-        for l in 0..4 {
-            b[l] += v[l];
-        }
-        for (e, ae) in a.iter_mut().enumerate() {
-            let mask = 0u64.wrapping_sub((m >> e) & 1);
-            for l in 0..4 {
-                ae[l] += f64::from_bits(v[l].to_bits() & mask);
-            }
-        }
+        add_masked(&mut b, &mut a, &v, m);
     }
     *beauty = b;
     for (dst, src) in acc.iter_mut().zip(a) {
@@ -1169,17 +1177,8 @@ impl<'m> PixelPass<'m> {
         let Some((beauty_slice, layer_slices)) = out.slices.split_last_mut() else {
             return;
         };
-        let put = |a: &[f64; 4]| -> ([f32; 3], f64) {
-            let v = [a[0] * scale, a[1] * scale, a[2] * scale];
-            ([v[0] as f32, v[1] as f32, v[2] as f32], luminance(v))
-        };
-        if beauty[3] > 0.0 {
-            let (v, l) = put(&beauty);
-            if let Some(px) = beauty_slice.get_mut(local) {
-                *px = v;
-            }
-            st.beauty_energy += l;
-        }
+        let put = |a: &[f64; 4]| scaled(a, scale);
+        put_beauty(beauty_slice, local, &beauty, scale, st);
         // Only touched expressions are written (the images start at zero).
         let sc = &mut self.sc;
         for w in 0..sc.emask.len() {
@@ -1200,6 +1199,31 @@ impl<'m> PixelPass<'m> {
                 }
             }
         }
+    }
+}
+
+/// A pixel's sum `a` (RGB, entries) times `scale`, as stored (f32) and its luminance.
+#[inline(always)]
+fn scaled(a: &[f64; 4], scale: f64) -> ([f32; 3], f64) {
+    let v = [a[0] * scale, a[1] * scale, a[2] * scale];
+    ([v[0] as f32, v[1] as f32, v[2] as f32], luminance(v))
+}
+
+/// Writes the beauty sum of pixel `local` (if anything reached it) and adds its energy.
+#[inline(always)]
+fn put_beauty(
+    slice: &mut [[f32; 3]],
+    local: usize,
+    beauty: &[f64; 4],
+    scale: f64,
+    st: &mut BlockStats,
+) {
+    if beauty[3] > 0.0 {
+        let (v, l) = scaled(beauty, scale);
+        if let Some(px) = slice.get_mut(local) {
+            *px = v;
+        }
+        st.beauty_energy += l;
     }
 }
 
@@ -1244,20 +1268,10 @@ fn one_expression_pixel<N: Copy + Into<u32>>(
     let Some((beauty_slice, layers)) = out.slices.split_last_mut() else {
         return true;
     };
-    let put = |a: &[f64; 4]| -> ([f32; 3], f64) {
-        let v = [a[0] * scale, a[1] * scale, a[2] * scale];
-        ([v[0] as f32, v[1] as f32, v[2] as f32], luminance(v))
-    };
-    if beauty[3] > 0.0 {
-        let (v, l) = put(&beauty);
-        if let Some(px) = beauty_slice.get_mut(local) {
-            *px = v;
-        }
-        st.beauty_energy += l;
-    }
+    put_beauty(beauty_slice, local, &beauty, scale, st);
     let a = s[1];
     if a[3] > 0.0 {
-        let (v, l) = put(&a);
+        let (v, l) = scaled(&a, scale);
         if let Some(px) = layers.first_mut().and_then(|s| s.get_mut(local)) {
             *px = v;
         }
