@@ -24,7 +24,7 @@
 use glam::Vec3;
 
 use crate::event::Event;
-use crate::trace::bsdf::{Frame, MAX_NEE_LOBES};
+use crate::trace::bsdf::{Frame, Lobe, MAX_NEE_LOBES};
 use crate::trace::geometry::offset_origin;
 use crate::trace::sampler::{PixelSeeds, Sampler};
 use crate::trace::world::{Light, World, power_heuristic};
@@ -37,6 +37,8 @@ pub trait PathSink {
     fn camera(&mut self) -> Self::Prefix;
     /// `prefix` extended by the scattering event `e`. `key` identifies `e` among the
     /// world's events ([`World::scatter_key`], [`World::light_key`]): a cheap cache key.
+    /// Must depend only on `prefix` and `e`: the tracer reuses a result for the same pair
+    /// (next-event estimation's prefix of a lobe when BSDF sampling picks that lobe).
     fn extend(&mut self, prefix: &Self::Prefix, e: Event, key: u64) -> Self::Prefix;
     /// A contribution of the path `prefix` + `terminator` (`L` or `B`, identified by `key`).
     fn contribute(&mut self, prefix: &Self::Prefix, terminator: Event, key: u64, rgb: Vec3);
@@ -126,7 +128,9 @@ pub fn trace_sample<S: PathSink>(
         let frame = Frame::from_normal(hit.ns);
         let wo = frame.to_local(-d);
 
-        // Next-event estimation, split per lobe.
+        // Next-event estimation, split per lobe. The prefixes it extends are kept: BSDF
+        // sampling below extends by one of the same lobes most of the time.
+        let mut extended: [Option<(Lobe, S::Prefix)>; MAX_NEE_LOBES] = Default::default();
         let u_pick = rng.next_1d();
         let u_light = rng.next_2d();
         let u_tri = rng.next_1d();
@@ -155,7 +159,7 @@ pub fn trace_sample<S: PathSink>(
                         power_heuristic(ls.pdf, bsdf.pdf(wo, wi))
                     };
                     let scale = beta * ls.radiance * (w / ls.pdf);
-                    for (&lobe, &fl) in lobes.iter().zip(&f) {
+                    for ((&lobe, &fl), slot) in lobes.iter().zip(&f).zip(&mut extended) {
                         if fl != Vec3::ZERO {
                             let p = sink.extend(
                                 &prefix,
@@ -163,6 +167,7 @@ pub fn trace_sample<S: PathSink>(
                                 World::scatter_key(shape, lobe),
                             );
                             contribute(sink, &p, l, scale * fl, stats);
+                            *slot = Some((lobe, p));
                         }
                     }
                 }
@@ -176,11 +181,20 @@ pub fn trace_sample<S: PathSink>(
             break;
         };
         let wi = frame.to_world(s.wi).normalize();
-        prefix = sink.extend(
-            &prefix,
-            world.scatter_event(shape, s.lobe),
-            World::scatter_key(shape, s.lobe),
-        );
+        // Extending a prefix by an event is a pure function of the two, so the prefix next-
+        // event estimation made for this lobe is the one this would make.
+        let reused = extended
+            .iter_mut()
+            .find_map(|x| x.take_if(|(lobe, _)| *lobe == s.lobe))
+            .map(|(_, p)| p);
+        prefix = match reused {
+            Some(p) => p,
+            None => sink.extend(
+                &prefix,
+                world.scatter_event(shape, s.lobe),
+                World::scatter_key(shape, s.lobe),
+            ),
+        };
         beta *= s.weight;
         eta *= s.eta;
         prev_pdf = if s.lobe.is_delta() {
