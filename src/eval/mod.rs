@@ -1177,7 +1177,6 @@ impl<'m> PixelPass<'m> {
         let Some((beauty_slice, layer_slices)) = out.slices.split_last_mut() else {
             return;
         };
-        let put = |a: &[f64; 4]| scaled(a, scale);
         put_beauty(beauty_slice, local, &beauty, scale, st);
         // Only touched expressions are written (the images start at zero).
         let sc = &mut self.sc;
@@ -1188,7 +1187,7 @@ impl<'m> PixelPass<'m> {
                 t &= t - 1;
                 let a = std::mem::take(&mut sc.acc[e]);
                 if a[3] > 0.0 {
-                    let (v, l) = put(&a);
+                    let (v, l) = scaled(&a, scale);
                     if let Some(px) = layer_slices.get_mut(e).and_then(|s| s.get_mut(local)) {
                         *px = v;
                     }
@@ -1320,7 +1319,7 @@ fn run_block<N: Copy + Into<u32>>(
             continue;
         }
         let beauty = pass.accumulate(ns, cs, Ones, &mut st);
-        let scale = out.scale(span.samples, !ns.is_empty(), &mut st);
+        let scale = out.scale(span.samples, true, &mut st);
         pass.put(&mut out, local, beauty, scale, &mut st, true);
     }
     st.pixels_from_log += view.pixels.len() as u64;

@@ -73,11 +73,13 @@ impl IndexKeys {
     /// Keys of `trie`'s nodes for prefix depth `depth` (the root is key 0; keys are numbered
     /// in the preorder of their first node).
     pub fn new(trie: &PathTrie, depth: u32) -> IndexKeys {
-        let packed: Option<Vec<u128>> = trie.events().par_iter().map(pack).collect();
-        match packed {
-            Some(p) => Self::with_events(trie, depth, |i| p[i]),
+        let events = trie.events();
+        if events.par_iter().all(|e| pack(e).is_some()) {
+            // Every event packs (checked above), so `0` is never used.
+            Self::with_events(trie, depth, |i| pack(&events[i]).unwrap_or(0))
+        } else {
             // Label ids too large to pack: the events themselves as map keys.
-            None => Self::with_events(trie, depth, |i| trie.events()[i]),
+            Self::with_events(trie, depth, |i| events[i])
         }
     }
 

@@ -497,16 +497,9 @@ fn read_front(
     })
 }
 
-/// Reads one byte of every block header the index section (at `index_offset`, before
-/// `limit`) points to, so that their pages of a memory-mapped log are in before they are
-/// checked one by one. Does nothing if the index does not decode.
-fn touch_block_headers(b: &[u8], index_offset: u64, limit: u64) {
-    let Ok((bytes, _)) = read_section(b, index_offset, limit, SECTION_INDEX, "index") else {
-        return;
-    };
-    let Ok(index) = decode_index(&bytes, index_offset) else {
-        return;
-    };
+/// Reads one byte of every block header `index` points to, so that their pages of a
+/// memory-mapped log are in before they are checked one by one.
+fn touch_block_headers(b: &[u8], index: &[BlockIndexEntry]) {
     index.par_iter().with_min_len(64).for_each(|e| {
         if let Some(&byte) = b.get(e.offset as usize) {
             std::hint::black_box(byte);
@@ -675,11 +668,25 @@ impl LogReader {
                  index {ix}, footer {footer_offset}) are not in order"
             ));
         }
-        // While the trie decodes, the pages of the block headers are faulted in (in
-        // parallel; a hint only: the checks below read and report them in order).
-        let (front, ()) = rayon::join(
+        // While the trie decodes, the index section is read and decoded and the pages of
+        // the block headers it points to are faulted in (in parallel). Errors are reported
+        // in file order: the front's first, then the index's below.
+        let (front, index_section) = rayon::join(
             || read_front(b, Some(footer.trie_offset), footer.first_block_offset),
-            || touch_block_headers(b, footer.index_offset, footer_offset),
+            || {
+                let (ibytes, index_end) = read_section(
+                    b,
+                    footer.index_offset,
+                    footer_offset,
+                    SECTION_INDEX,
+                    "index",
+                )?;
+                let index = decode_index(&ibytes, footer.index_offset);
+                if let Ok(index) = &index {
+                    touch_block_headers(b, index);
+                }
+                Ok::<_, LogError>((index_end, index))
+            },
         );
         let front = front?;
         if align_up(front.trie_end) != footer.first_block_offset {
@@ -694,13 +701,7 @@ impl LogReader {
                 footer.first_block_offset,
             ));
         }
-        let (ibytes, index_end) = read_section(
-            b,
-            footer.index_offset,
-            footer_offset,
-            SECTION_INDEX,
-            "index",
-        )?;
+        let (index_end, index) = index_section?;
         if align_up(index_end) != footer_offset {
             return Err(LogError::inconsistent(
                 format!(
@@ -711,7 +712,7 @@ impl LogReader {
                 footer.index_offset,
             ));
         }
-        let index = decode_index(&ibytes, footer.index_offset)?;
+        let index = index?;
         if index.len() as u64 != footer.n_blocks {
             return Err(LogError::inconsistent(
                 format!(
