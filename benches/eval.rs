@@ -11,13 +11,15 @@
 //!
 //! Measured: the floor; `evaluate_with` (the block pass) for 1 expression (`gi`), 8 and 32
 //! (presets); the whole `evaluate` for 32 (node table included); the node table alone; and
-//! `evaluate_indexed` from the log's path-space index (default depth) for 1, 8 and 32.
+//! `evaluate_indexed` from the log's path-space index (default depth) for 1, 8 and 32. With
+//! `PATHLOG_BENCH_LOG`, also both passes with their images reused from the previous run (an
+//! [`ImagePool`], as a batch of frames runs: no fresh pages to fault in).
 
 use std::hint::black_box;
 use std::path::{Path, PathBuf};
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use pathlog::eval::{self, EvalOptions, NodeMatches};
+use pathlog::eval::{self, EvalOptions, ImagePool, NodeMatches};
 use pathlog::event::{Alphabet, Event, EventType, LightId, MaterialId, ObjectId, Scatter};
 use pathlog::log::reader::LogReader;
 use pathlog::log::writer::{LogWriter, WriterOptions};
@@ -274,6 +276,27 @@ fn bench_log(c: &mut Criterion, path: &Path) {
         g.bench_function(format!("indexed_{n}_expressions"), |b| {
             b.iter(|| black_box(eval::evaluate_indexed(&r, &ix, &set, &m, &opts).expect("eval")))
         });
+        // As a batch of frames runs: the images of the previous evaluation reused.
+        let pool = ImagePool::new();
+        let pooled = EvalOptions {
+            images: Some(pool.clone()),
+            ..opts.clone()
+        };
+        g.bench_function(format!("indexed_{n}_expressions_reused_images"), |b| {
+            b.iter(|| {
+                let mut ev = eval::evaluate_indexed(&r, &ix, &set, &m, &pooled).expect("eval");
+                pool.recycle(&mut ev);
+                black_box(ev)
+            })
+        });
+        g.bench_function(format!("flat_{n}_expressions_reused_images"), |b| {
+            b.iter(|| {
+                let mut ev = eval::evaluate_with(&r, &set, &m, &pooled).expect("eval");
+                pool.recycle(&mut ev);
+                black_box(ev)
+            })
+        });
+        pool.clear();
         if n == 1 {
             g.bench_function("node_table_1", |b| {
                 b.iter(|| black_box(NodeMatches::build(&set, r.trie())))

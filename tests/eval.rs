@@ -9,8 +9,8 @@ mod eval_support;
 use eval_support::{TempDir, TestLog, compile, random_log, spec};
 use pathlog::eval::spec::{ExprList, LpeFile, split_name};
 use pathlog::eval::{
-    self, EvalError, EvalOptions, Evaluation, InnerLoop, NodeMatches, Normalise, PixelRect,
-    StringSort, luminance,
+    self, EvalError, EvalOptions, Evaluation, ImagePool, InnerLoop, NodeMatches, Normalise,
+    PixelRect, StringSort, luminance,
 };
 use pathlog::event::EventString;
 use pathlog::image::{self, Compression, ExrOptions, Layer};
@@ -26,6 +26,7 @@ fn run(reader: &LogReader, specs: &[LpeSpec], normalise: Normalise) -> Evaluatio
             allow_salvaged: false,
             normalise,
             beauty_image: true,
+            images: None,
         },
     )
     .expect("evaluates")
@@ -389,6 +390,7 @@ fn salvaged_log_evaluates_intact_blocks_and_reports_missing_pixels() {
             allow_salvaged: true,
             normalise: Normalise::Sum,
             beauty_image: false,
+            images: None,
         },
     )
     .unwrap();
@@ -401,6 +403,22 @@ fn salvaged_log_evaluates_intact_blocks_and_reports_missing_pixels() {
     // Without the beauty image its figures are still there.
     assert!(ev.beauty.pixels.is_empty());
     assert_eq!(ev.beauty.stats.energy, ev.layers[0].stats.energy);
+    // A stale image from a pool: the lost pixels (no block clears them) are black too.
+    let pool = ImagePool::new();
+    pool.put(vec![[f32::NAN; 3]; ev.layers[0].pixels.len()]);
+    let again = eval::evaluate(
+        &r,
+        &set,
+        &EvalOptions {
+            allow_salvaged: true,
+            normalise: Normalise::Sum,
+            beauty_image: false,
+            images: Some(pool.clone()),
+        },
+    )
+    .unwrap();
+    assert!(pool.is_empty(), "the pooled image is used");
+    assert_eq!(again.layers[0].pixels, ev.layers[0].pixels);
 }
 
 #[test]

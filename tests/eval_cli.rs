@@ -617,3 +617,62 @@ fn index_is_built_used_by_eval_and_ignored_when_stale() {
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("none.plog"), "{}", stderr(&o));
 }
+
+#[test]
+fn a_batch_writes_what_each_log_alone_writes() {
+    // Frames of one size reuse the previous frame's images; one of another size between.
+    let dir = TempDir::new("cli-batch-same");
+    let mut logs = Vec::new();
+    for (i, (w, h, seed)) in [(6, 5, 1), (6, 5, 2), (3, 4, 3), (6, 5, 4)]
+        .iter()
+        .enumerate()
+    {
+        let p = dir.path(&format!("f{i}.plog"));
+        random_log(*w, *h, 9, *seed).write(&p);
+        logs.push(p);
+    }
+    let outdir = dir.path("batch");
+    let mut args = vec!["eval"];
+    args.extend(logs.iter().map(|p| s(p)));
+    args.extend([
+        "--preset",
+        "gi",
+        "--lpe",
+        "C<RG>.*L=glossy",
+        "--lpe",
+        "C.*B=bg",
+        "--beauty",
+        "--out-dir",
+    ]);
+    args.push(s(&outdir));
+    let o = pathlog(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for (i, log) in logs.iter().enumerate() {
+        let alone = dir.path(&format!("alone{i}.exr"));
+        let o = pathlog(&[
+            "eval",
+            s(log),
+            "--preset",
+            "gi",
+            "--lpe",
+            "C<RG>.*L=glossy",
+            "--lpe",
+            "C.*B=bg",
+            "--beauty",
+            "--out",
+            s(&alone),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let a = read_exr(&alone).unwrap();
+        let b = read_exr(&outdir.join(format!("f{i}.exr"))).unwrap();
+        assert_eq!(a.channels.len(), 12);
+        for (name, values) in &a.channels {
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(values),
+                bits(&b.channels[name]),
+                "frame {i} channel {name}"
+            );
+        }
+    }
+}

@@ -9,7 +9,7 @@
 mod eval_support;
 
 use eval_support::{TempDir, TestLog, compile, random_log, spec};
-use pathlog::eval::{self, EvalError, EvalOptions, Evaluation, NodeMatches, Normalise};
+use pathlog::eval::{self, EvalError, EvalOptions, Evaluation, ImagePool, NodeMatches, Normalise};
 use pathlog::log::index::{IndexReader, build_index, sidecar_path};
 use pathlog::log::{LogErrorKind, LogReader};
 use pathlog::lpe::LpeSpec;
@@ -19,6 +19,7 @@ fn opts(normalise: Normalise) -> EvalOptions {
         allow_salvaged: false,
         normalise,
         beauty_image: true,
+        images: None,
     }
 }
 
@@ -344,4 +345,118 @@ fn pixels_of_one_record_match_the_log_exactly() {
         }
         assert_eq!(ix.index.as_ref().unwrap().pixels_from_log, 0);
     }
+}
+
+/// Pixels and figures of `a` and `b` bit for bit.
+fn assert_bits(a: &Evaluation, b: &Evaluation, what: &str) {
+    for (la, lb) in a
+        .layers
+        .iter()
+        .chain([&a.beauty])
+        .zip(b.layers.iter().chain([&b.beauty]))
+    {
+        let bits =
+            |l: &[[f32; 3]]| -> Vec<u32> { l.iter().flat_map(|p| p.map(f32::to_bits)).collect() };
+        assert_eq!(bits(&la.pixels), bits(&lb.pixels), "{what}: {}", la.name);
+        assert_eq!(la.stats, lb.stats, "{what}: {}", la.name);
+    }
+    assert_eq!(a.layers.len(), b.layers.len());
+}
+
+#[test]
+fn reused_images_give_the_same_bits_as_fresh_ones() {
+    let dir = TempDir::new("ix-pool");
+    let p = dir.path("r.plog");
+    let (w, h) = (11, 9);
+    let mut t = random_log(w, h, 30, 6);
+    t.spp = 4;
+    t.write(&p);
+    let r = LogReader::open(&p).unwrap();
+    let specs = random_specs();
+    let set = compile(&r, &specs);
+    let m = NodeMatches::build(&set, r.trie());
+    let ix_path = sidecar_path(&p);
+    build_index(&r, 2, &ix_path, &|_| {}).expect("index builds");
+    let ix = IndexReader::open(&ix_path, &r).expect("index opens");
+    let fresh = opts(Normalise::MeanPerSample);
+    let flat = eval::evaluate_with(&r, &set, &m, &fresh).unwrap();
+    let indexed = eval::evaluate_indexed(&r, &ix, &set, &m, &fresh).unwrap();
+
+    // Stale images (garbage, NaN included) of the right size, and one of another size.
+    let npix = (w * h) as usize;
+    let pool = ImagePool::new();
+    let poison = || {
+        pool.clear();
+        for _ in 0..=specs.len() {
+            pool.put(vec![[f32::NAN, -1.0, 7.5]; npix]);
+        }
+        pool.put(vec![[3.0; 3]; npix + 1]);
+    };
+    let pooled = EvalOptions {
+        images: Some(pool.clone()),
+        ..opts(Normalise::MeanPerSample)
+    };
+    poison();
+    let mut a = eval::evaluate_with(&r, &set, &m, &pooled).unwrap();
+    assert_eq!(pool.len(), 1, "the right-sized images are taken");
+    assert_bits(&flat, &a, "flat");
+    pool.recycle(&mut a);
+    assert_eq!(pool.len(), specs.len() + 2);
+    assert!(
+        a.layers
+            .iter()
+            .chain([&a.beauty])
+            .all(|l| l.pixels.is_empty())
+    );
+    assert_eq!(a.layers[1].stats, flat.layers[1].stats, "figures stay");
+    poison();
+    let b = eval::evaluate_indexed(&r, &ix, &set, &m, &pooled).unwrap();
+    assert_bits(&indexed, &b, "indexed");
+    // Outside its `nonzero` ranges every pixel of a layer is black.
+    for l in flat.layers.iter().chain([&flat.beauty]) {
+        for (i, px) in l.pixels.iter().enumerate() {
+            let inside = l
+                .nonzero
+                .iter()
+                .any(|&(lo, hi)| (lo..=hi).contains(&(i as u32)));
+            assert!(inside || *px == [0.0; 3], "{} pixel {i}: {px:?}", l.name);
+        }
+    }
+    // Images recycled from one log (clearing only their non-zero ranges) give another
+    // log of the same size exactly its fresh images, from the log and from its index.
+    let q = dir.path("other.plog");
+    let mut t2 = random_log(w, h, 12, 7);
+    t2.spp = 2;
+    t2.write(&q);
+    let r2 = LogReader::open(&q).unwrap();
+    let set2 = compile(&r2, &specs);
+    let m2 = NodeMatches::build(&set2, r2.trie());
+    build_index(&r2, 1, &sidecar_path(&q), &|_| {}).expect("index builds");
+    let ix2 = IndexReader::open(sidecar_path(&q), &r2).expect("index opens");
+    let flat2 = eval::evaluate_with(&r2, &set2, &m2, &fresh).unwrap();
+    let indexed2 = eval::evaluate_indexed(&r2, &ix2, &set2, &m2, &fresh).unwrap();
+    for round in 0..2 {
+        pool.clear();
+        let mut from_a = eval::evaluate_with(&r, &set, &m, &pooled).unwrap();
+        pool.recycle(&mut from_a);
+        let mut c = eval::evaluate_with(&r2, &set2, &m2, &pooled).unwrap();
+        assert_bits(&flat2, &c, &format!("flat, other log, round {round}"));
+        pool.recycle(&mut c);
+        let mut d = eval::evaluate_indexed(&r2, &ix2, &set2, &m2, &pooled).unwrap();
+        assert_bits(&indexed2, &d, &format!("indexed, other log, round {round}"));
+        pool.recycle(&mut d);
+        let e = eval::evaluate_indexed(&r, &ix, &set, &m, &pooled).unwrap();
+        assert_bits(
+            &indexed,
+            &e,
+            &format!("indexed, back to the first, round {round}"),
+        );
+    }
+
+    // More images than the pool holds: the rest are allocated.
+    pool.clear();
+    pool.put(vec![[f32::NAN; 3]; npix]);
+    let a = eval::evaluate_with(&r, &set, &m, &pooled).unwrap();
+    assert!(pool.is_empty());
+    assert_bits(&flat, &a, "one pooled image");
 }

@@ -10,8 +10,8 @@ use serde::Serialize;
 use pathlog::diag::Warning;
 use pathlog::eval::spec::{ExprList, NamedExpr, SpecError};
 use pathlog::eval::{
-    self, EvalError, EvalOptions, Evaluation, LayerStats, MissingPixels, NodeMatches, Normalise,
-    PixelRect, StringSort,
+    self, EvalError, EvalOptions, Evaluation, ImagePool, LayerStats, MissingPixels, NodeMatches,
+    Normalise, PixelRect, StringSort,
 };
 use pathlog::image::{self, Compression, ExrOptions, Layer};
 use pathlog::log::{LogError, LogReader, SalvageReport};
@@ -514,9 +514,10 @@ pub fn run_eval(a: EvalArgs) -> Result<(), Failure> {
         compression: a.compression.into(),
     };
     let mut results: Vec<Result<LogOutcome, String>> = Vec::with_capacity(a.logs.len());
+    let images = ImagePool::new();
     for (log, out) in a.logs.iter().zip(&outs) {
         bar.set_message(log.display().to_string());
-        let r = pool.install(|| eval_one(log, out, &list.items, &specs, &a, &opts));
+        let r = pool.install(|| eval_one(log, out, &list.items, &specs, &a, &opts, &images));
         if !a.json {
             bar.suspend(|| report_text(log, &r, &list.items, a.beauty));
         }
@@ -565,6 +566,7 @@ fn eval_one(
     specs: &[LpeSpec],
     a: &EvalArgs,
     opts: &ExrOptions,
+    images: &ImagePool,
 ) -> Result<LogOutcome, String> {
     let t0 = Instant::now();
     let (reader, _salvage) =
@@ -576,6 +578,7 @@ fn eval_one(
         allow_salvaged: a.log.salvage,
         normalise: a.log.normalise(),
         beauty_image: a.beauty,
+        images: Some(images.clone()),
     };
     let mut notes = Vec::new();
     let sidecar = pathlog::log::index::sidecar_path(log);
@@ -613,7 +616,7 @@ fn eval_one(
     };
     let open_seconds = t0.elapsed().as_secs_f64();
     let t_eval = Instant::now();
-    let ev = match &index {
+    let mut ev = match &index {
         Some(ix) => {
             let matches = NodeMatches::build(&prepared.set, reader.trie());
             eval::evaluate_indexed(&reader, ix, &prepared.set, &matches, &eval_opts)
@@ -692,6 +695,9 @@ fn eval_one(
     image::write_exr(out, ev.width, ev.height, &layers, &attrs, opts)
         .map_err(|e| format!("{e} (evaluated from {log_name})"))?;
     drop(layers);
+    // The next log reuses the images (its pages are mapped already); the report keeps
+    // only the figures, so a batch holds one log's images at a time.
+    images.recycle(&mut ev);
     Ok(LogOutcome {
         out: out.to_path_buf(),
         eval: ev,

@@ -109,7 +109,7 @@ pub enum Normalise {
 }
 
 /// Settings of [`evaluate`].
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct EvalOptions {
     /// Accept a reader made by [`LogReader::open_salvage`]: its intact blocks are
     /// evaluated and [`Evaluation::missing`] says which pixels were lost. Default: false.
@@ -119,6 +119,10 @@ pub struct EvalOptions {
     /// Keep the beauty image (every entry). Without it [`Evaluation::beauty`] has its
     /// figures but no pixels, saving one image of memory and writes. Default: true.
     pub beauty_image: bool,
+    /// Image buffers to reuse (see [`ImagePool`]): an evaluation takes its images from the
+    /// pool when it holds some of the right size, and allocates the others. Default: none
+    /// (every image is freshly allocated).
+    pub images: Option<ImagePool>,
 }
 
 impl Default for EvalOptions {
@@ -127,7 +131,119 @@ impl Default for EvalOptions {
             allow_salvaged: false,
             normalise: Normalise::MeanPerSample,
             beauty_image: true,
+            images: None,
         }
+    }
+}
+
+/// Image buffers handed from one evaluation to the next (a batch of frames of one size).
+///
+/// A fresh image is memory the kernel has not mapped yet: the first write to each of its
+/// pages faults, and on the machine of the README's figures that costs about 0.5 ms per MB
+/// (12 ms per 1920 × 1080 image), several times what clearing the same memory costs once it
+/// is mapped. An evaluation whose [`EvalOptions::images`] names a pool takes images of the
+/// right size from it and [`ImagePool::recycle`] gives an evaluation's images back once they
+/// are written. A recycled image remembers which pixels may be non-zero
+/// ([`LayerImage::nonzero`]): the next evaluation clears only those, each block its own part,
+/// in the parallel pass (a layer that stayed black costs nothing, as a fresh one would not).
+/// Clones share one pool; it is safe to use from several threads.
+#[derive(Debug, Clone, Default)]
+pub struct ImagePool {
+    free: std::sync::Arc<std::sync::Mutex<Vec<Stale>>>,
+}
+
+/// A pooled image and the pixel-id ranges (inclusive, in order, disjoint) outside of which
+/// every pixel is `[0.0; 3]`.
+#[derive(Debug)]
+struct Stale {
+    pixels: Vec<[f32; 3]>,
+    nonzero: Vec<(u32, u32)>,
+}
+
+impl ImagePool {
+    pub fn new() -> ImagePool {
+        ImagePool::default()
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Vec<Stale>> {
+        // A panic elsewhere cannot leave the list half-changed (push and pop only).
+        self.free.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// An image of `pixels` pixels with stale contents, if the pool holds one.
+    fn take(&self, pixels: usize) -> Option<Stale> {
+        let mut free = self.lock();
+        let i = free.iter().position(|v| v.pixels.len() == pixels)?;
+        Some(free.swap_remove(i))
+    }
+
+    /// Gives `image` to the pool, any contents (empty buffers are dropped).
+    pub fn put(&self, image: Vec<[f32; 3]>) {
+        let n = image.len().min(u32::MAX as usize + 1) as u32;
+        let nonzero = if image.is_empty() {
+            return;
+        } else if image.len() > n as usize {
+            // Larger than any image of a log: never taken, but clear all of it if it were.
+            vec![(0, u32::MAX)]
+        } else {
+            vec![(0, n - 1)]
+        };
+        self.lock().push(Stale {
+            pixels: image,
+            nonzero,
+        });
+    }
+
+    /// Moves the images of `ev` (its layers' and the beauty's pixels) into the pool,
+    /// leaving their figures: the pixels of `ev` are empty afterwards.
+    pub fn recycle(&self, ev: &mut Evaluation) {
+        let mut free = self.lock();
+        for l in ev.layers.iter_mut().chain(std::iter::once(&mut ev.beauty)) {
+            if !l.pixels.is_empty() {
+                free.push(Stale {
+                    pixels: std::mem::take(&mut l.pixels),
+                    nonzero: std::mem::take(&mut l.nonzero),
+                });
+            }
+        }
+    }
+
+    /// Images held.
+    pub fn len(&self) -> usize {
+        self.lock().len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Drops every image held.
+    pub fn clear(&self) {
+        self.lock().clear();
+    }
+}
+
+/// Sets to 0 the pixels of `slice` (pixel ids `first ..`) inside the ranges `nonzero`.
+fn clear_ranges(slice: &mut [[f32; 3]], first: usize, nonzero: &[(u32, u32)]) {
+    let last = first + slice.len();
+    // The first range that ends at or after `first`.
+    let start = nonzero.partition_point(|&(_, hi)| (hi as usize) < first);
+    for &(lo, hi) in &nonzero[start..] {
+        let (lo, hi) = ((lo as usize).max(first), (hi as usize + 1).min(last));
+        if lo >= last {
+            break;
+        }
+        if let Some(s) = slice.get_mut(lo - first..hi.max(lo) - first) {
+            s.fill([0.0; 3]);
+        }
+    }
+}
+
+/// Appends the inclusive range `lo..=hi` to the ordered ranges `v`, merging adjacent ones.
+fn push_range(v: &mut Vec<(u32, u32)>, lo: u32, hi: u32) {
+    match v.last_mut() {
+        Some(last) if last.1.saturating_add(1) >= lo => last.1 = last.1.max(hi),
+        _ => v.push((lo, hi)),
     }
 }
 
@@ -350,6 +466,9 @@ pub struct LayerImage {
     /// `width × height` pixels, row-major, top row first.
     pub pixels: Vec<[f32; 3]>,
     pub stats: LayerStats,
+    /// Pixel-id ranges (inclusive, in order, disjoint) outside of which every pixel is
+    /// `[0.0; 3]`: the pixel ranges of the blocks that added entries to the layer.
+    pub nonzero: Vec<(u32, u32)>,
 }
 
 /// Pixels of the image that no (intact) block holds.
@@ -558,14 +677,20 @@ fn run_pass<T: Send + Sync>(
     let npix = reader.image_pixels() as usize;
     let k = set.len();
     // The last image is the beauty's (empty when not kept: its slices are then empty too).
+    // Images from the pool come with the ranges where they may be non-zero (`Some`): each
+    // block clears its part of those; fresh images are zero (`None`).
+    type Image = (Vec<[f32; 3]>, Option<Vec<(u32, u32)>>);
     let (mut images, (prepared, paths)) = rayon::join(
-        || -> Vec<Vec<[f32; 3]>> {
+        || -> Vec<Image> {
             (0..=k)
                 .map(|i| {
                     if i < k || opts.beauty_image {
-                        vec![[0.0f32; 3]; npix]
+                        match opts.images.as_ref().and_then(|p| p.take(npix)) {
+                            Some(v) => (v.pixels, Some(v.nonzero)),
+                            None => (vec![[0.0f32; 3]; npix], None),
+                        }
                     } else {
-                        Vec::new()
+                        (Vec::new(), None)
                     }
                 })
                 .collect()
@@ -576,9 +701,11 @@ fn run_pass<T: Send + Sync>(
 
     // Cut every image into one disjoint slice per block (blocks are in pixel order).
     let blocks = reader.blocks();
+    let stale: Vec<Option<Vec<(u32, u32)>>> = images.iter_mut().map(|(_, s)| s.take()).collect();
+    let any_stale = stale.iter().any(Option::is_some);
     let mut work: Vec<(usize, Vec<&mut [[f32; 3]]>)> = Vec::with_capacity(blocks.len());
     {
-        let mut rests: Vec<&mut [[f32; 3]]> = images.iter_mut().map(|v| &mut v[..]).collect();
+        let mut rests: Vec<&mut [[f32; 3]]> = images.iter_mut().map(|(v, _)| &mut v[..]).collect();
         let mut cursor = 0usize;
         for (b, e) in blocks.iter().enumerate() {
             let (first, last) = (e.first_pixel as usize, e.last_pixel as usize);
@@ -593,13 +720,17 @@ fn run_pass<T: Send + Sync>(
                 });
             }
             let mut slices = Vec::with_capacity(k + 1);
-            for r in rests.iter_mut() {
+            for (r, old) in rests.iter_mut().zip(&stale) {
                 let rest = std::mem::take(r);
                 if rest.is_empty() {
                     slices.push(rest);
                     continue;
                 }
-                let (_, tail) = rest.split_at_mut(first - cursor);
+                let (gap, tail) = rest.split_at_mut(first - cursor);
+                if let Some(nz) = old {
+                    // Pixels no block holds (a salvaged log's lost blocks).
+                    clear_ranges(gap, cursor, nz);
+                }
                 let (mine, tail) = tail.split_at_mut(last - first + 1);
                 slices.push(mine);
                 *r = tail;
@@ -607,15 +738,42 @@ fn run_pass<T: Send + Sync>(
             cursor = last + 1;
             work.push((b, slices));
         }
+        for (r, old) in rests.iter_mut().zip(&stale) {
+            if let Some(nz) = old {
+                clear_ranges(r, cursor, nz);
+            }
+        }
     }
 
     let results: Vec<Result<BlockStats, LogError>> = work
         .into_par_iter()
-        .map(|(b, mut slices)| block_fn(&prepared, b, &mut slices))
+        .map(|(b, mut slices)| {
+            if any_stale {
+                let first = blocks[b].first_pixel as usize;
+                for (s, old) in slices.iter_mut().zip(&stale) {
+                    if let Some(nz) = old {
+                        clear_ranges(s, first, nz);
+                    }
+                }
+            }
+            block_fn(&prepared, b, &mut slices)
+        })
         .collect();
     let mut total = BlockStats::new(k);
-    for r in results {
-        total.add(&r?);
+    // Per image, the blocks that may have written a non-zero pixel into it.
+    let mut nonzero: Vec<Vec<(u32, u32)>> = vec![Vec::new(); k + 1];
+    for (r, e) in results.into_iter().zip(blocks) {
+        let r = r?;
+        for (i, nz) in nonzero.iter_mut().enumerate() {
+            let touched = match (r.entries.get(i), r.nonfinite.get(i)) {
+                (Some(&n), Some(&f)) => n > 0 || f > 0,
+                _ => r.all_entries > 0,
+            };
+            if touched {
+                push_range(nz, e.first_pixel, e.last_pixel);
+            }
+        }
+        total.add(&r);
     }
 
     let share = |e: f64| {
@@ -625,11 +783,18 @@ fn run_pass<T: Send + Sync>(
             0.0
         }
     };
-    let beauty_pixels = images.pop().unwrap_or_default();
+    let beauty_pixels = images.pop().map(|(v, _)| v).unwrap_or_default();
+    let beauty_nonzero = nonzero.pop().unwrap_or_default();
+    let beauty_nonzero = if beauty_pixels.is_empty() {
+        Vec::new()
+    } else {
+        beauty_nonzero
+    };
     let layers = images
         .into_iter()
+        .zip(nonzero)
         .enumerate()
-        .map(|(i, pixels)| LayerImage {
+        .map(|(i, ((pixels, _), nonzero))| LayerImage {
             name: set.name(i).to_string(),
             pixels,
             stats: LayerStats {
@@ -639,6 +804,7 @@ fn run_pass<T: Send + Sync>(
                 entries: total.entries[i],
                 nonfinite_skipped: total.nonfinite[i],
             },
+            nonzero,
         })
         .collect();
     let beauty = LayerImage {
@@ -651,6 +817,7 @@ fn run_pass<T: Send + Sync>(
             entries: total.all_entries - total.all_nonfinite,
             nonfinite_skipped: total.all_nonfinite,
         },
+        nonzero: beauty_nonzero,
     };
     Ok(Evaluation {
         width,
