@@ -11,6 +11,11 @@ re-render time / eval time. An expression is given as a preset name or `expr:TEX
     python3 tools/eval_speed.py --width 1920 --height 1080 --spp 16
     python3 tools/eval_speed.py --log frame.plog --render-json frame.json   # reuse a render
     python3 tools/eval_speed.py --json results.json
+    python3 tools/eval_speed.py --log frame.plog --render-json frame.json --batch 4   # + batch
+
+With --batch N it also runs one `pathlog eval` over N frames (links to the same log and its
+index) with 32 expressions and with 1, and reports per frame the eval and EXR-write seconds
+of the first frame (fresh images) and of the later ones (images reused from the frame before).
 
 The render's own `render_seconds` is what re-rendering costs (the same frame, same spp);
 eval times are whole processes as a user runs them (open, match, pass, write). Each eval is
@@ -25,6 +30,44 @@ import sys
 import time
 
 DEFAULT_EXPRS = ["gi", "direct_diffuse", "reflection", "rgb", "expr:C<RD>{3}L"]
+
+# 32 expressions for --batch: Cornell-box labels, bounces, lobes, ends and boolean forms.
+BATCH_EXPRS = [
+    "C<RD>L", "C<RD>.+L", "C.*L", "C<RS>.*L", "C<RG>.*L", "C<TS>.*L", "C<RD><RD>L",
+    "C<RD>{3}L", "C<RD>{2,}L", "CL", "C.*B", "C.*O", "C<RD>'floor'.*L", "C<RD>'back'.*L",
+    "C<RD>'left'.*L", "C<RD>'right'.*L", "C<RD>'tall_box'.*L", "C<R[GS]>.+L",
+    "C<RD>.*<RD>L", "C.*<RS>.*L", "C<RD>[^'floor'].*L", "C<RD>.*'floor'.*L", "C<RD>{4,}L",
+    "C.{1,2}L", "C.{3}L", "C.{4,}L", "C<RD>L|C<RD><RD>L", "C.*L-(C<RD>L)",
+    "C<RD>.*L&C.*<RD>L", "C<.D>.*L", "C<RD>'ceiling'.*L", "C<RD>{5,}L",
+]
+
+
+def batch(pathlog, log, frames, exprs, out_dir):
+    """One `pathlog eval` over `frames` links to `log` with `exprs`: per-frame figures."""
+    d = os.path.join(out_dir, f"batch{len(exprs)}")
+    os.makedirs(d, exist_ok=True)
+    lpes = os.path.join(d, "lpes.toml")
+    with open(lpes, "w") as f:
+        for i, e in enumerate(exprs):
+            f.write(f'[[lpe]]\nname = "e{i}"\nexpr = "{e}"\n')
+    logs = []
+    for i in range(frames):
+        link = os.path.join(d, f"f{i}.plog")
+        for src, dst in [(log, link), (log + ".pidx", link + ".pidx")]:
+            if os.path.lexists(dst):
+                os.remove(dst)
+            os.symlink(os.path.abspath(src), dst)
+        logs.append(link)
+    t = time.perf_counter()
+    out = json.loads(run([pathlog, "eval", *logs, "--lpe-file", lpes,
+                          "--out-dir", os.path.join(d, "exr"), "--json"]))
+    wall = time.perf_counter() - t
+    per = [(x["eval_seconds"], x["write_seconds"], x["seconds"]) for x in out["logs"]]
+    later = per[1:] or per
+    mean = lambda k: sum(x[k] for x in later) / len(later)
+    return {"expressions": len(exprs), "frames": frames, "wall": wall,
+            "first_eval_s": per[0][0], "first_write_s": per[0][1], "first_s": per[0][2],
+            "later_eval_s": mean(0), "later_write_s": mean(1), "later_s": mean(2)}
 
 
 def run(cmd):
@@ -58,6 +101,8 @@ def main():
     ap.add_argument("--depth", type=int, default=None, help="index depth (default: pathlog's)")
     ap.add_argument("--expr", action="append", help="preset name or expr:TEXT (repeatable)")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--batch", type=int, default=0, metavar="N",
+                    help="also time a batch of N frames with 32 expressions and with 1")
     ap.add_argument("--json", nargs="?", const="-", help="also write JSON (to FILE or stdout)")
     a = ap.parse_args()
     exprs = a.expr or DEFAULT_EXPRS
@@ -107,7 +152,13 @@ def main():
             "pixels": u["pixels_from_log"] + u["pixels_from_index"],
         })
 
+    batches = []
+    if a.batch > 0:
+        for exprs_b in (BATCH_EXPRS, BATCH_EXPRS[1:2]):
+            batches.append(batch(a.pathlog, log, a.batch, exprs_b, a.out_dir))
+
     info = {
+        "batches": batches,
         "scene": render.get("scene"), "width": render["width"], "height": render["height"],
         "spp": render["spp"], "render_seconds": render_s,
         "log_bytes": ix["log_bytes"], "entries": ix["entries"],
@@ -130,6 +181,14 @@ def main():
           f"| {100*r['pixels_from_log']/max(r['pixels'],1):.1f} % "
           f"| {render_s/r['index_s']:.0f}× ({render_s/r['index_none_s']:.0f}× uncompressed, "
           f"{render_s/r['index_piz_s']:.0f}× piz) |")
+    if batches:
+        p("| batch | frames | whole process | first frame: eval / write | later frames: eval / "
+          "write (mean) |")
+        p("|---|---|---|---|---|")
+        for b in batches:
+            p(f"| {b['expressions']} expressions | {b['frames']} | {b['wall']:.2f} s "
+              f"| {b['first_eval_s']:.3f} / {b['first_write_s']:.3f} s "
+              f"| {b['later_eval_s']:.3f} / {b['later_write_s']:.3f} s |")
     if a.json:
         s = json.dumps(info, indent=2)
         if a.json == "-":
