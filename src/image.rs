@@ -5,16 +5,26 @@
 //! OpenImageIO read as layers. String attributes go into the header. The file is written
 //! under a temporary name in the same folder and renamed, so a failed or interrupted write
 //! never leaves a partial image under the final name.
+//!
+//! Writing goes through exr's block API: each scan-line block is filled straight from the
+//! layers' pixels when the compressor asks for it, so memory stays at the few blocks in
+//! flight instead of a per-channel copy of every layer (800 MB for 32 layers of 1920 × 1080,
+//! whose page faults alone cost about as much as the compression).
 
 use std::collections::{BTreeMap, HashMap};
+use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
+use exr::block::writer::ChunksWriter;
+use exr::block::{BlockIndex, UncompressedBlock};
+use exr::meta::attribute::{ChannelDescription, ChannelList, LineOrder, SampleType};
+use exr::meta::header::Header;
+use exr::meta::{BlockDescription, compute_chunk_count};
 use exr::prelude::{
-    AnyChannel, AnyChannels, AttributeValue, Encoding, FlatSamples, Image, ImageAttributes,
-    IntegerBounds, Layer as ExrLayer, LayerAttributes, ReadChannels, ReadLayers, Text,
-    WritableImage, f16, read,
+    AttributeValue, FlatSamples, ImageAttributes, IntegerBounds, LayerAttributes, ReadChannels,
+    ReadLayers, Text, Vec2, f16, read,
 };
-use smallvec::SmallVec;
+use smallvec::{SmallVec, smallvec};
 
 /// One RGB layer to write.
 #[derive(Debug, Clone, Copy)]
@@ -136,45 +146,101 @@ pub fn write_exr(
         other.insert(text(k), AttributeValue::Text(text(v)));
     }
 
-    let mut channels: SmallVec<[AnyChannel<FlatSamples>; 4]> = SmallVec::new();
+    // The header's channel order is exr's (`AnyChannels::sort`: by name, byte-wise), so
+    // readers see the same list as from exr's own image writer. Names are unique (checked
+    // above), so the sort needs no tie-break.
+    let mut channels: Vec<ChannelSource<'_>> = Vec::with_capacity(layers.len() * 3);
     for l in layers {
-        for (c, suffix) in ["R", "G", "B"].iter().enumerate() {
+        for (component, suffix) in ["R", "G", "B"].iter().enumerate() {
             let name = match l.name {
                 Some(n) => format!("{n}.{suffix}"),
                 None => (*suffix).to_string(),
             };
-            let samples = if opts.half {
-                FlatSamples::F16(l.pixels.iter().map(|p| f16::from_f32(p[c])).collect())
-            } else {
-                FlatSamples::F32(l.pixels.iter().map(|p| p[c]).collect())
-            };
-            channels.push(AnyChannel::new(text(&name), samples));
+            channels.push(ChannelSource {
+                name: text(&name),
+                pixels: l.pixels,
+                component,
+            });
         }
     }
-    let encoding = Encoding {
-        compression: match opts.compression {
-            Compression::None => exr::compression::Compression::Uncompressed,
-            Compression::Rle => exr::compression::Compression::RLE,
-            Compression::Zip => exr::compression::Compression::ZIP16,
-            Compression::Piz => exr::compression::Compression::PIZ,
-        },
-        // Scan lines top to bottom: what compositing packages expect of a flat image.
-        blocks: exr::image::Blocks::ScanLines,
-        line_order: exr::meta::attribute::LineOrder::Increasing,
+    channels.sort_unstable_by(|a, b| a.name.cmp(&b.name));
+    let sample_type = if opts.half {
+        SampleType::F16
+    } else {
+        SampleType::F32
     };
-    let size = (width as usize, height as usize);
-    let layer = ExrLayer::new(
-        size,
-        LayerAttributes::default(),
-        encoding,
-        AnyChannels::sort(channels),
-    );
-    let mut image_attributes = ImageAttributes::new(IntegerBounds::from_dimensions(size));
-    image_attributes.other = other;
-    let image = Image::new(image_attributes, layer);
+    let descriptions: SmallVec<[ChannelDescription; 5]> = channels
+        .iter()
+        .map(|c| ChannelDescription {
+            name: c.name.clone(),
+            sample_type,
+            // What `AnyChannel::new` picks, so lossy codecs (none used here) and readers
+            // see the same flags as before.
+            quantize_linearly: ChannelDescription::guess_quantization_linearity(&c.name),
+            sampling: Vec2(1, 1),
+        })
+        .collect();
+    let compression = match opts.compression {
+        Compression::None => exr::compression::Compression::Uncompressed,
+        Compression::Rle => exr::compression::Compression::RLE,
+        Compression::Zip => exr::compression::Compression::ZIP16,
+        Compression::Piz => exr::compression::Compression::PIZ,
+    };
+    let size = Vec2(width as usize, height as usize);
+    // Scan lines top to bottom: what compositing packages expect of a flat image.
+    let blocks = BlockDescription::ScanLines;
+    let mut shared_attributes = ImageAttributes::new(IntegerBounds::from_dimensions(size));
+    // The strings stay image (shared) attributes, where the high-level writer put them.
+    shared_attributes.other = other;
+    let header = Header {
+        channels: ChannelList::new(descriptions),
+        compression,
+        blocks,
+        chunk_count: compute_chunk_count(compression, size, blocks),
+        line_order: LineOrder::Increasing,
+        layer_size: size,
+        shared_attributes,
+        own_attributes: LayerAttributes::default(),
+        deep: false,
+        deep_data_version: None,
+        max_samples_per_pixel: None,
+    };
 
     let tmp = temp_sibling(path);
-    let result = image.write().to_file(&tmp);
+    // exr's `to_file` path: the file is created on the first write and deleted on an error,
+    // so failures (and their messages) come in the same order as before.
+    let result = exr::io::attempt_delete_file_on_write_error(&tmp, |file| {
+        exr::block::write(
+            BufWriter::new(file),
+            smallvec![header],
+            true,
+            |meta, writer| {
+                // Lazily, one block per step: the compressor keeps only a few blocks in
+                // flight, so memory stays at a few blocks instead of a copy of the image.
+                let blocks = meta.enumerate_ordered_header_block_indices().map(
+                    |(index_in_header, index)| {
+                        let data = block_bytes(&channels, width as usize, opts.half, index);
+                        (index_in_header, UncompressedBlock { index, data })
+                    },
+                );
+                match writer.parallel_blocks_compressor(&meta) {
+                    Some(mut compressor) => {
+                        for (i, block) in blocks {
+                            compressor.add_block_to_compression_queue(i, block)?;
+                        }
+                    }
+                    // No thread pool, or uncompressed (nothing to do in parallel).
+                    None => {
+                        let mut compressor = writer.sequential_blocks_compressor(&meta);
+                        for (i, block) in blocks {
+                            compressor.compress_block(i, block)?;
+                        }
+                    }
+                }
+                Ok(())
+            },
+        )
+    });
     if let Err(e) = result {
         let _ = std::fs::remove_file(&tmp);
         return Err(ImageError::Write {
@@ -189,6 +255,49 @@ pub fn write_exr(
             detail: e.to_string(),
         }
     })
+}
+
+/// One EXR channel: component `component` of every pixel of a layer.
+struct ChannelSource<'a> {
+    name: Text,
+    pixels: &'a [[f32; 3]],
+    component: usize,
+}
+
+/// The uncompressed bytes of one scan-line block, as exr lays them out: for each line, for
+/// each channel in header order, the line's samples (native-endian; exr converts to
+/// little-endian when compressing).
+fn block_bytes(
+    channels: &[ChannelSource<'_>],
+    width: usize,
+    half: bool,
+    index: BlockIndex,
+) -> Vec<u8> {
+    let sample_bytes = if half { 2 } else { 4 };
+    let (x0, y0) = (index.pixel_position.x(), index.pixel_position.y());
+    let (w, h) = (index.pixel_size.width(), index.pixel_size.height());
+    let line_bytes = w * sample_bytes;
+    let mut data = vec![0_u8; line_bytes * channels.len() * h];
+    let mut out = data.chunks_exact_mut(line_bytes);
+    for y in y0..y0 + h {
+        // In bounds: the header's size is `width × height` and every layer was checked to
+        // hold that many pixels.
+        let start = y * width + x0;
+        for (c, dst) in channels.iter().zip(&mut out) {
+            let row = &c.pixels[start..start + w];
+            let k = c.component;
+            if half {
+                for (d, p) in dst.chunks_exact_mut(2).zip(row) {
+                    d.copy_from_slice(&f16::from_f32(p[k]).to_ne_bytes());
+                }
+            } else {
+                for (d, p) in dst.chunks_exact_mut(4).zip(row) {
+                    d.copy_from_slice(&p[k].to_ne_bytes());
+                }
+            }
+        }
+    }
+    data
 }
 
 fn temp_sibling(path: &Path) -> PathBuf {
