@@ -152,12 +152,13 @@ pub struct ImagePool {
     free: std::sync::Arc<std::sync::Mutex<Vec<Stale>>>,
 }
 
-/// A pooled image and the pixel-id ranges (inclusive, in order, disjoint) outside of which
-/// every pixel is `[0.0; 3]`.
+/// A pooled image, the pixel-id ranges (inclusive, in order, disjoint) outside of which
+/// every pixel is `[0.0; 3]`, and the layer it last held (empty if unknown).
 #[derive(Debug)]
 struct Stale {
     pixels: Vec<[f32; 3]>,
     nonzero: Vec<(u32, u32)>,
+    layer: String,
 }
 
 impl ImagePool {
@@ -170,10 +171,18 @@ impl ImagePool {
         self.free.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// An image of `pixels` pixels with stale contents, if the pool holds one.
-    fn take(&self, pixels: usize) -> Option<Stale> {
+    /// An image of `pixels` pixels with stale contents for layer `layer`, if the pool holds
+    /// one: preferably the one that last held the same layer. A page of a fresh image that
+    /// was only read (by the EXR writer) maps the kernel's shared zero page, and the first
+    /// write to it later is a copy-on-write fault with a TLB shoot-down on every core —
+    /// slower than a fresh page. A batch of frames with the same expressions writes each
+    /// layer's image where the previous frame wrote it, so it never takes that fault.
+    fn take(&self, pixels: usize, layer: &str) -> Option<Stale> {
         let mut free = self.lock();
-        let i = free.iter().position(|v| v.pixels.len() == pixels)?;
+        let i = free
+            .iter()
+            .position(|v| v.pixels.len() == pixels && v.layer == layer)
+            .or_else(|| free.iter().position(|v| v.pixels.len() == pixels))?;
         Some(free.swap_remove(i))
     }
 
@@ -191,6 +200,7 @@ impl ImagePool {
         self.lock().push(Stale {
             pixels: image,
             nonzero,
+            layer: String::new(),
         });
     }
 
@@ -203,6 +213,7 @@ impl ImagePool {
                 free.push(Stale {
                     pixels: std::mem::take(&mut l.pixels),
                     nonzero: std::mem::take(&mut l.nonzero),
+                    layer: l.name.clone(),
                 });
             }
         }
@@ -223,7 +234,10 @@ impl ImagePool {
     }
 }
 
-/// Sets to 0 the pixels of `slice` (pixel ids `first ..`) inside the ranges `nonzero`.
+/// Sets to 0 the pixels of `slice` (pixel ids `first ..`) inside the ranges `nonzero` that
+/// are not `+0.0` already. A block's range also covers pixels nothing wrote, whose pages may
+/// still map the kernel's zero page (read by the EXR writer, never written): writing zeros
+/// there would be a copy-on-write fault with a TLB shoot-down, reading them is free.
 fn clear_ranges(slice: &mut [[f32; 3]], first: usize, nonzero: &[(u32, u32)]) {
     let last = first + slice.len();
     // The first range that ends at or after `first`.
@@ -234,7 +248,11 @@ fn clear_ranges(slice: &mut [[f32; 3]], first: usize, nonzero: &[(u32, u32)]) {
             break;
         }
         if let Some(s) = slice.get_mut(lo - first..hi.max(lo) - first) {
-            s.fill([0.0; 3]);
+            for px in s {
+                if px.iter().any(|v| v.to_bits() != 0) {
+                    *px = [0.0; 3];
+                }
+            }
         }
     }
 }
@@ -685,7 +703,8 @@ fn run_pass<T: Send + Sync>(
             (0..=k)
                 .map(|i| {
                     if i < k || opts.beauty_image {
-                        match opts.images.as_ref().and_then(|p| p.take(npix)) {
+                        let name = if i < k { set.name(i) } else { "beauty" };
+                        match opts.images.as_ref().and_then(|p| p.take(npix, name)) {
                             Some(v) => (v.pixels, Some(v.nonzero)),
                             None => (vec![[0.0f32; 3]; npix], None),
                         }
@@ -1491,4 +1510,49 @@ fn run_block<N: Copy + Into<u32>>(
     }
     st.pixels_from_log += view.pixels.len() as u64;
     st
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_pool_prefers_the_image_that_held_the_same_layer() {
+        let pool = ImagePool::new();
+        for (name, v) in [("a", 1.0), ("b", 2.0), ("c", 3.0)] {
+            pool.lock().push(Stale {
+                pixels: vec![[v; 3]; 4],
+                nonzero: vec![(0, 3)],
+                layer: name.into(),
+            });
+        }
+        pool.put(vec![[9.0; 3]; 5]);
+        assert_eq!(pool.take(4, "b").unwrap().pixels[0], [2.0; 3]);
+        assert_eq!(pool.take(4, "a").unwrap().pixels[0], [1.0; 3]);
+        // No image of that layer: any of the right size.
+        assert_eq!(pool.take(4, "z").unwrap().pixels[0], [3.0; 3]);
+        assert!(pool.take(4, "a").is_none());
+        assert_eq!(pool.take(5, "a").unwrap().pixels[0], [9.0; 3]);
+    }
+
+    #[test]
+    fn clearing_writes_only_pixels_that_are_not_plus_zero() {
+        let mut px = vec![[1.0f32; 3]; 10];
+        px[3] = [-0.0, 0.0, 0.0];
+        px[4] = [0.0; 3];
+        px[5] = [f32::NAN, 0.0, 0.0];
+        // Pixel ids 100..110; ranges 98..=101 and 103..=105 (ends outside the slice).
+        clear_ranges(&mut px, 100, &[(90, 95), (98, 101), (103, 105), (200, 300)]);
+        let bits: Vec<[u32; 3]> = px.iter().map(|p| p.map(f32::to_bits)).collect();
+        let one = 1.0f32.to_bits();
+        assert_eq!(bits[0], [0; 3]);
+        assert_eq!(bits[1], [0; 3]);
+        assert_eq!(bits[2], [one; 3]);
+        assert_eq!(bits[3], [0; 3], "-0.0 becomes +0.0");
+        assert_eq!(bits[4], [0; 3]);
+        assert_eq!(bits[5], [0; 3]);
+        for b in &bits[6..] {
+            assert_eq!(*b, [one; 3]);
+        }
+    }
 }
