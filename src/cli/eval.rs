@@ -112,8 +112,10 @@ captured, the distinct paths of the log it matches, its entries and the non-fini
 entries skipped — those never reach an image. Labels and lights the log lacks are warned \
 about.\n\n\
 Batch: with several logs, --out-dir DIR gets DIR/<log name>.exr for each; a log that fails \
-is reported and the others go on; the exit status is 1 if any failed. A progress bar is \
-shown on stderr when it is a terminal (not with --json).",
+is reported and the others go on; the exit status is 1 if any failed. Logs are evaluated one \
+after the other (--jobs threads each); memory holds one log's images, which the next log of the \
+same size reuses (faster than fresh memory). A progress bar is shown on stderr when it is a \
+terminal (not with --json).",
     after_help = "Examples:\n  pathlog eval frame.plog --preset gi --preset direct_diffuse --out frame_lpe.exr\n  \
 pathlog eval frame.plog --lpe \"C<RD>L=direct\" --lpe \"C.*'floor'.*L=floor\" --beauty --out a.exr\n  \
 pathlog eval frames/*.plog --lpe-file aovs.toml --out-dir exr/ --jobs 8\n  \
