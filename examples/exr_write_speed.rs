@@ -24,14 +24,6 @@ use pathlog::image::{Compression, ExrOptions, Layer, write_exr};
 const W: u32 = 1920;
 const H: u32 = 1080;
 
-fn mix(mut x: u64) -> u64 {
-    x ^= x >> 33;
-    x = x.wrapping_mul(0xff51_afd7_ed55_8ccd);
-    x ^= x >> 33;
-    x = x.wrapping_mul(0xc4ce_b9fe_1a85_ec53);
-    x ^ (x >> 33)
-}
-
 /// Render-like pixels: a smooth gradient with sample noise, black where the layer's light
 /// path does not reach (a third of each layer, in horizontal bands).
 fn pixels(seed: u64) -> Vec<[f32; 3]> {
@@ -44,7 +36,7 @@ fn pixels(seed: u64) -> Vec<[f32; 3]> {
             let base = 0.2 + 0.6 * x as f32 / W as f32 + 0.1 * (seed % 5) as f32;
             let mut p = [0.0; 3];
             for (c, v) in p.iter_mut().enumerate() {
-                let r = mix((seed << 40) ^ (u64::from(i) * 3 + c as u64));
+                let r = exr_high_level::mix((seed << 40) ^ (u64::from(i) * 3 + c as u64));
                 let noise = (r >> 40) as f32 / (1u64 << 24) as f32 - 0.5;
                 *v = (base * (1.0 + 0.3 * c as f32) * (1.0 + 0.5 * noise)).max(0.0);
             }

@@ -383,17 +383,13 @@ fn salvaged_log_evaluates_intact_blocks_and_reports_missing_pixels() {
         msg.contains("cut.plog") && msg.contains("--salvage"),
         "{msg}"
     );
-    let ev = eval::evaluate(
-        &r,
-        &set,
-        &EvalOptions {
-            allow_salvaged: true,
-            normalise: Normalise::Sum,
-            beauty_image: false,
-            images: None,
-        },
-    )
-    .unwrap();
+    let salvaged = EvalOptions {
+        allow_salvaged: true,
+        normalise: Normalise::Sum,
+        beauty_image: false,
+        images: None,
+    };
+    let ev = eval::evaluate(&r, &set, &salvaged).unwrap();
     assert!(ev.salvaged);
     assert_eq!(ev.missing.count, 8);
     assert_eq!(ev.missing.ranges, vec![(40, 47)]);
@@ -406,17 +402,11 @@ fn salvaged_log_evaluates_intact_blocks_and_reports_missing_pixels() {
     // A stale image from a pool: the lost pixels (no block clears them) are black too.
     let pool = ImagePool::new();
     pool.put(vec![[f32::NAN; 3]; ev.layers[0].pixels.len()]);
-    let again = eval::evaluate(
-        &r,
-        &set,
-        &EvalOptions {
-            allow_salvaged: true,
-            normalise: Normalise::Sum,
-            beauty_image: false,
-            images: Some(pool.clone()),
-        },
-    )
-    .unwrap();
+    let pooled = EvalOptions {
+        images: Some(pool.clone()),
+        ..salvaged
+    };
+    let again = eval::evaluate(&r, &set, &pooled).unwrap();
     assert!(pool.is_empty(), "the pooled image is used");
     assert_eq!(again.layers[0].pixels, ev.layers[0].pixels);
 }

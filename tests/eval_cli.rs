@@ -632,9 +632,7 @@ fn a_batch_writes_what_each_log_alone_writes() {
         logs.push(p);
     }
     let outdir = dir.path("batch");
-    let mut args = vec!["eval"];
-    args.extend(logs.iter().map(|p| s(p)));
-    args.extend([
+    let exprs = [
         "--preset",
         "gi",
         "--lpe",
@@ -642,26 +640,19 @@ fn a_batch_writes_what_each_log_alone_writes() {
         "--lpe",
         "C.*B=bg",
         "--beauty",
-        "--out-dir",
-    ]);
-    args.push(s(&outdir));
+    ];
+    let mut args = vec!["eval"];
+    args.extend(logs.iter().map(|p| s(p)));
+    args.extend(exprs);
+    args.extend(["--out-dir", s(&outdir)]);
     let o = pathlog(&args);
     assert!(o.status.success(), "{}", stderr(&o));
     for (i, log) in logs.iter().enumerate() {
         let alone = dir.path(&format!("alone{i}.exr"));
-        let o = pathlog(&[
-            "eval",
-            s(log),
-            "--preset",
-            "gi",
-            "--lpe",
-            "C<RG>.*L=glossy",
-            "--lpe",
-            "C.*B=bg",
-            "--beauty",
-            "--out",
-            s(&alone),
-        ]);
+        let mut args = vec!["eval", s(log)];
+        args.extend(exprs);
+        args.extend(["--out", s(&alone)]);
+        let o = pathlog(&args);
         assert!(o.status.success(), "{}", stderr(&o));
         let a = read_exr(&alone).unwrap();
         let b = read_exr(&outdir.join(format!("f{i}.exr"))).unwrap();

@@ -41,14 +41,6 @@ impl Drop for TempDir {
     }
 }
 
-fn mix(mut x: u64) -> u64 {
-    x ^= x >> 33;
-    x = x.wrapping_mul(0xff51_afd7_ed55_8ccd);
-    x ^= x >> 33;
-    x = x.wrapping_mul(0xc4ce_b9fe_1a85_ec53);
-    x ^ (x >> 33)
-}
-
 /// Pixels of layer `seed`: flat runs (so RLE and ZIP have something to do), noise over many
 /// magnitudes and signs, and the awkward values: zeros of both signs, f32 and f16
 /// subnormals, values above f16's range, infinities and a NaN.
@@ -72,7 +64,7 @@ fn pixels(w: u32, h: u32, seed: u64) -> Vec<[f32; 3]> {
             let (x, y) = (i % w, i / w);
             let mut p = [0.0f32; 3];
             for (c, v) in p.iter_mut().enumerate() {
-                let r = mix(seed * 1_000_003 + u64::from(i) * 3 + c as u64);
+                let r = exr_high_level::mix(seed * 1_000_003 + u64::from(i) * 3 + c as u64);
                 *v = if (x / 5 + y / 3 + c as u32).is_multiple_of(3) {
                     0.25 * c as f32
                 } else if r.is_multiple_of(17) {

@@ -188,18 +188,14 @@ impl ImagePool {
 
     /// Gives `image` to the pool, any contents (empty buffers are dropped).
     pub fn put(&self, image: Vec<[f32; 3]>) {
-        let n = image.len().min(u32::MAX as usize + 1) as u32;
-        let nonzero = if image.is_empty() {
+        let Some(last) = image.len().checked_sub(1) else {
             return;
-        } else if image.len() > n as usize {
-            // Larger than any image of a log: never taken, but clear all of it if it were.
-            vec![(0, u32::MAX)]
-        } else {
-            vec![(0, n - 1)]
         };
+        // Pixel ids are u32: a larger buffer is never taken for a log's image.
+        let last = u32::try_from(last).unwrap_or(u32::MAX);
         self.lock().push(Stale {
             pixels: image,
-            nonzero,
+            nonzero: vec![(0, last)],
             layer: String::new(),
         });
     }
@@ -698,7 +694,7 @@ fn run_pass<T: Send + Sync>(
     // Images from the pool come with the ranges where they may be non-zero (`Some`): each
     // block clears its part of those; fresh images are zero (`None`).
     type Image = (Vec<[f32; 3]>, Option<Vec<(u32, u32)>>);
-    let (mut images, (prepared, paths)) = rayon::join(
+    let (images, (prepared, paths)) = rayon::join(
         || -> Vec<Image> {
             (0..=k)
                 .map(|i| {
@@ -720,11 +716,11 @@ fn run_pass<T: Send + Sync>(
 
     // Cut every image into one disjoint slice per block (blocks are in pixel order).
     let blocks = reader.blocks();
-    let stale: Vec<Option<Vec<(u32, u32)>>> = images.iter_mut().map(|(_, s)| s.take()).collect();
+    let (mut images, stale): (Vec<_>, Vec<_>) = images.into_iter().unzip();
     let any_stale = stale.iter().any(Option::is_some);
     let mut work: Vec<(usize, Vec<&mut [[f32; 3]]>)> = Vec::with_capacity(blocks.len());
     {
-        let mut rests: Vec<&mut [[f32; 3]]> = images.iter_mut().map(|(v, _)| &mut v[..]).collect();
+        let mut rests: Vec<&mut [[f32; 3]]> = images.iter_mut().map(|v| &mut v[..]).collect();
         let mut cursor = 0usize;
         for (b, e) in blocks.iter().enumerate() {
             let (first, last) = (e.first_pixel as usize, e.last_pixel as usize);
@@ -784,9 +780,11 @@ fn run_pass<T: Send + Sync>(
     for (r, e) in results.into_iter().zip(blocks) {
         let r = r?;
         for (i, nz) in nonzero.iter_mut().enumerate() {
-            let touched = match (r.entries.get(i), r.nonfinite.get(i)) {
-                (Some(&n), Some(&f)) => n > 0 || f > 0,
-                _ => r.all_entries > 0,
+            // Image k is the beauty's: every entry reaches it.
+            let touched = if i < k {
+                r.entries[i] > 0 || r.nonfinite[i] > 0
+            } else {
+                r.all_entries > 0
             };
             if touched {
                 push_range(nz, e.first_pixel, e.last_pixel);
@@ -802,7 +800,7 @@ fn run_pass<T: Send + Sync>(
             0.0
         }
     };
-    let beauty_pixels = images.pop().map(|(v, _)| v).unwrap_or_default();
+    let beauty_pixels = images.pop().unwrap_or_default();
     let beauty_nonzero = nonzero.pop().unwrap_or_default();
     let beauty_nonzero = if beauty_pixels.is_empty() {
         Vec::new()
@@ -813,7 +811,7 @@ fn run_pass<T: Send + Sync>(
         .into_iter()
         .zip(nonzero)
         .enumerate()
-        .map(|(i, ((pixels, _), nonzero))| LayerImage {
+        .map(|(i, (pixels, nonzero))| LayerImage {
             name: set.name(i).to_string(),
             pixels,
             stats: LayerStats {

@@ -1,7 +1,7 @@
 //! The EXR writer as it was before `pathlog::image::write_exr` moved to exr's block API: a
 //! copy of every layer into one `FlatSamples` vector per channel, then exr's high-level
 //! image writer. Kept only so tests can check the block writer against it file for file and
-//! `examples/exr_write_speed.rs` can time both in one run. Input validation is left out (the
+//! `examples/exr_write_speed.rs` can time both in one run (and [`mix`] makes their pixels). Input validation is left out (the
 //! callers pass valid layers); the file is written in place, not through a temporary name.
 //!
 //! Use with `mod exr_high_level;` (tests) or `#[path = ".../tests/exr_high_level/mod.rs"]`.
@@ -16,6 +16,15 @@ use exr::prelude::{
 };
 use pathlog::image::{Compression, ExrOptions, Layer};
 use smallvec::SmallVec;
+
+/// A 64-bit mix (splitmix's finaliser) for the pixels of the tests and the example.
+pub fn mix(mut x: u64) -> u64 {
+    x ^= x >> 33;
+    x = x.wrapping_mul(0xff51_afd7_ed55_8ccd);
+    x ^= x >> 33;
+    x = x.wrapping_mul(0xc4ce_b9fe_1a85_ec53);
+    x ^ (x >> 33)
+}
 
 fn text(s: &str) -> Text {
     Text::from_slice_unchecked(s.as_bytes())
