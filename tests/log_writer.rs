@@ -634,7 +634,7 @@ fn unit(key: u64) -> f32 {
 /// A fake render of a 40 × 30 image in 8 × 8 tiles, the tiles in `order`, on `threads`
 /// threads pulling from a shared queue; paths extend node by node through the shared trie.
 fn render(path: &Path, opts: WriterOptions, threads: usize, order: &[usize]) -> Vec<u8> {
-    render_finished(path, opts, threads, order, |w| {
+    render_finished(path, opts, threads, order, false, |w| {
         w.finish().unwrap();
     })
 }
@@ -645,6 +645,7 @@ fn render_finished(
     opts: WriterOptions,
     threads: usize,
     order: &[usize],
+    reuse_sample_major: bool,
     finish: impl FnOnce(LogWriter),
 ) -> Vec<u8> {
     let (w, h) = (40u32, 30u32);
@@ -654,10 +655,28 @@ fn render_finished(
     std::thread::scope(|s| {
         for _ in 0..threads {
             s.spawn(|| {
+                // With `reuse_sample_major`, one block per thread for all its tiles, and
+                // each tile filled sample by sample (every pixel revisited per sample).
+                let mut kept = writer.new_block();
                 while let Some(&t) = order.get(next.fetch_add(1, Ordering::Relaxed)) {
                     let mut block = writer.new_block();
-                    for &p in &tiles[t] {
-                        for sample in 0..3u32 {
+                    let order: Vec<(u32, u32)> = if reuse_sample_major {
+                        (0..3u32)
+                            .flat_map(|s| tiles[t].iter().map(move |&p| (p, s)))
+                            .collect()
+                    } else {
+                        tiles[t]
+                            .iter()
+                            .flat_map(|&p| (0..3u32).map(move |s| (p, s)))
+                            .collect()
+                    };
+                    let block = if reuse_sample_major {
+                        &mut kept
+                    } else {
+                        &mut block
+                    };
+                    for &(p, sample) in &order {
+                        {
                             let key = ((u64::from(p) << 8) | u64::from(sample)) << 8;
                             let mut node = writer.trie().child(NodeId::ROOT, Event::camera());
                             for bounce in 0..4u64 {
@@ -677,7 +696,8 @@ fn render_finished(
                             block.add_samples(PixelId(p), 1);
                         }
                     }
-                    writer.submit(block).unwrap();
+                    writer.submit_and_clear(block).unwrap();
+                    assert!(block.is_empty());
                 }
             });
         }
@@ -728,6 +748,22 @@ fn identical_bytes_for_any_thread_count_and_order() {
         );
         assert!(one == four, "{opts:?}: 1 thread and 4 threads differ");
         assert!(one == three, "{opts:?}: 1 thread and 3 threads differ");
+        // One block per thread reused for every tile (`submit_and_clear`), each tile filled
+        // sample-major (every pixel reopened for each sample): the same bytes.
+        let reused = render_finished(
+            &dir.path("reused.plog"),
+            opts,
+            2,
+            &shuffled(n_tiles, 3),
+            true,
+            |w| {
+                w.finish().unwrap();
+            },
+        );
+        assert!(
+            one == reused,
+            "{opts:?}: reused, sample-major blocks differ"
+        );
     }
 }
 
@@ -750,7 +786,7 @@ fn identical_bytes_for_any_finish_batch_and_pool() {
             .num_threads(threads)
             .build()
             .unwrap();
-        let bytes = render_finished(&dir.path("b.plog"), opts, 2, &order, |mut w| {
+        let bytes = render_finished(&dir.path("b.plog"), opts, 2, &order, false, |mut w| {
             if let Some(b) = batch {
                 w.set_finish_batch(b);
             }

@@ -99,31 +99,151 @@ impl ValueCounts {
     }
 }
 
-#[derive(Debug, Default)]
-struct PixelAcc {
+/// A closed pixel of a [`BlockBuilder`]: its entries are `start..start + len` of the
+/// builder's closed columns.
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    pixel: u32,
     samples: u32,
-    /// Aggregated: (node, f64 sums in the order contributions arrive), one per node, in order
-    /// of first contribution; [`BlockBuilder::slots`] finds a node's entry.
-    sums: Vec<(u32, [f64; 3])>,
-    /// Samples mode: every contribution.
-    list: Vec<Entry>,
+    start: usize,
+    len: u32,
+    /// Reopened since (its entries moved back to the open pixel): skipped.
+    dead: bool,
+}
+
+/// One slot of [`SlotTable`]: free unless `stamp` is the table's current stamp.
+#[derive(Debug, Clone, Copy, Default)]
+struct Slot {
+    stamp: u32,
+    node: u32,
+    index: u32,
+}
+
+/// Node → position in the open pixel's sums: open addressing with linear probing, emptied in
+/// O(1) by moving to a new stamp.
+#[derive(Debug)]
+struct SlotTable {
+    slots: Vec<Slot>,
+    /// log2 of `slots.len()`.
+    bits: u32,
+    stamp: u32,
+    len: usize,
+}
+
+impl SlotTable {
+    const INITIAL_BITS: u32 = 6;
+
+    fn new() -> SlotTable {
+        SlotTable {
+            slots: Vec::new(),
+            bits: 0,
+            stamp: 1,
+            len: 0,
+        }
+    }
+
+    #[inline(always)]
+    fn home(&self, node: u32) -> usize {
+        (node.wrapping_mul(0x9E37_79B1) >> (32 - self.bits)) as usize
+    }
+
+    /// Empties the table.
+    fn clear(&mut self) {
+        self.len = 0;
+        self.stamp = self.stamp.wrapping_add(1);
+        if self.stamp == 0 {
+            self.slots.fill(Slot::default());
+            self.stamp = 1;
+        }
+    }
+
+    /// The position stored for `node`; if there is none, stores `index` for it and returns
+    /// `None`.
+    #[inline]
+    fn get_or_insert(&mut self, node: u32, index: u32) -> Option<u32> {
+        if 2 * (self.len + 1) > self.slots.len() {
+            self.grow();
+        }
+        let mask = self.slots.len() - 1;
+        let mut i = self.home(node);
+        loop {
+            let s = &mut self.slots[i];
+            if s.stamp != self.stamp {
+                *s = Slot {
+                    stamp: self.stamp,
+                    node,
+                    index,
+                };
+                self.len += 1;
+                return None;
+            }
+            if s.node == node {
+                return Some(s.index);
+            }
+            i = (i + 1) & mask;
+        }
+    }
+
+    #[cold]
+    fn grow(&mut self) {
+        let old = std::mem::take(&mut self.slots);
+        let stamp = self.stamp;
+        self.bits = if self.bits == 0 {
+            Self::INITIAL_BITS
+        } else {
+            self.bits + 1
+        };
+        self.slots = vec![Slot::default(); 1 << self.bits];
+        self.stamp = 1;
+        self.len = 0;
+        for s in old.into_iter().filter(|s| s.stamp == stamp) {
+            self.get_or_insert(s.node, s.index);
+        }
+    }
 }
 
 /// Accumulates the contributions of one block of pixels (a tile or a row range), owned by
 /// one thread. Sums are kept in f64 and stored as f32.
+///
+/// Renderers usually add a pixel's contributions together; the builder keeps that pixel
+/// open (its sums found through a small hash table) and closes it into flat columns when
+/// another pixel comes. Going back to a closed pixel reopens it, which costs a copy of its
+/// entries.
 #[derive(Debug)]
 pub struct BlockBuilder {
     mode: LogMode,
     policy: ValuePolicy,
-    /// The pixels in the order they were first seen, found through `index`; `last` is the
-    /// most recent one (renderers add a pixel's contributions together).
-    pixels: Vec<(u32, PixelAcc)>,
-    index: rustc_hash::FxHashMap<u32, usize>,
-    last: usize,
-    /// Aggregated: node → position in the `last` pixel's `sums`. One map reused for every
-    /// pixel (rebuilt when the pixel changes), so adding allocates nothing once warm.
-    slots: rustc_hash::FxHashMap<u32, u32>,
     counts: ValueCounts,
+    /// Closed pixels, in the order they were closed.
+    runs: Vec<Run>,
+    /// Closed pixel id → its run.
+    closed: rustc_hash::FxHashMap<u32, u32>,
+    /// Entries of dead runs still in the closed columns.
+    garbage: usize,
+    /// Closed columns. Aggregated: `nodes` and `sums`, one entry per node, in order of first
+    /// contribution; samples mode: `list`, in the order added.
+    nodes: Vec<u32>,
+    sums: Vec<[f64; 3]>,
+    list: Vec<Entry>,
+    /// The open pixel and its sample count and entries (same layout as the closed columns).
+    open: Option<u32>,
+    open_samples: u32,
+    open_nodes: Vec<u32>,
+    open_sums: Vec<[f64; 3]>,
+    open_list: Vec<Entry>,
+    /// Aggregated: node → position in `open_nodes`.
+    table: SlotTable,
+    /// The writer's buffers for this block's columns, kept with it for the next one.
+    pub(crate) scratch: ColumnScratch,
+}
+
+/// A builder's pixels as columns in pixel order (see [`BlockBuilder::columns`]).
+#[derive(Debug, Default)]
+pub(crate) struct ColumnScratch {
+    pub pixels: Vec<(u32, u32, u32)>,
+    pub nodes: Vec<u32>,
+    pub rgb: Vec<[f32; 3]>,
+    pub samples: Vec<u32>,
 }
 
 impl BlockBuilder {
@@ -131,52 +251,58 @@ impl BlockBuilder {
         BlockBuilder {
             mode,
             policy,
-            pixels: Vec::new(),
-            index: Default::default(),
-            last: usize::MAX,
-            slots: Default::default(),
             counts: ValueCounts::default(),
+            runs: Vec::new(),
+            closed: Default::default(),
+            garbage: 0,
+            nodes: Vec::new(),
+            sums: Vec::new(),
+            list: Vec::new(),
+            open: None,
+            open_samples: 0,
+            open_nodes: Vec::new(),
+            open_sums: Vec::new(),
+            open_list: Vec::new(),
+            table: SlotTable::new(),
+            scratch: ColumnScratch::default(),
         }
     }
 
     /// Adds one contribution: `rgb` reaching `pixel` along the path of trie node `node`, in
     /// sample `sample`. Non-finite and negative values are counted, and dropped if the
     /// policy says so.
+    #[inline]
     pub fn add(&mut self, pixel: PixelId, node: NodeId, sample: u32, rgb: [f32; 3]) {
         self.counts.contributions += 1;
-        if rgb.iter().any(|v| !v.is_finite()) {
-            self.counts.nonfinite += 1;
-            if self.policy == ValuePolicy::DropAndCount {
-                self.counts.dropped += 1;
-                return;
-            }
-        } else if rgb.iter().any(|&v| v < 0.0) {
-            self.counts.negative += 1;
-            if self.policy == ValuePolicy::DropAndCount {
-                self.counts.dropped += 1;
-                return;
-            }
+        // One test for the common case: the bits of a finite value with a clear sign bit
+        // are below +infinity's, so the largest of the three is. The rest (-0.0 among
+        // them, which is not negative) takes the exact tests.
+        let largest = rgb[0].to_bits().max(rgb[1].to_bits()).max(rgb[2].to_bits());
+        if largest >= f32::INFINITY.to_bits() && self.unusual(&rgb) {
+            return;
         }
-        self.select(pixel.0);
-        let acc = &mut self.pixels[self.last].1;
+        if self.open != Some(pixel.0) {
+            self.select(pixel.0);
+        }
         match self.mode {
             LogMode::Aggregated => {
                 let rgb = rgb.map(f64::from);
-                match self.slots.entry(node.0) {
-                    std::collections::hash_map::Entry::Occupied(slot) => {
-                        let s = &mut acc.sums[*slot.get() as usize].1;
+                let next = self.open_nodes.len() as u32;
+                match self.table.get_or_insert(node.0, next) {
+                    Some(i) => {
+                        let s = &mut self.open_sums[i as usize];
                         for c in 0..3 {
                             s[c] += rgb[c];
                         }
                     }
-                    std::collections::hash_map::Entry::Vacant(slot) => {
-                        slot.insert(acc.sums.len() as u32);
+                    None => {
+                        self.open_nodes.push(node.0);
                         // 0 + x, as the first addition to a zeroed sum did (-0 becomes +0).
-                        acc.sums.push((node.0, rgb.map(|v| 0.0 + v)));
+                        self.open_sums.push(rgb.map(|v| 0.0 + v));
                     }
                 }
             }
-            LogMode::Samples => acc.list.push(Entry {
+            LogMode::Samples => self.open_list.push(Entry {
                 node: node.0,
                 sample,
                 rgb,
@@ -184,33 +310,122 @@ impl BlockBuilder {
         }
     }
 
+    /// Counts a value that is not finite and non-negative; whether to drop it.
+    #[cold]
+    fn unusual(&mut self, rgb: &[f32; 3]) -> bool {
+        if rgb.iter().any(|v| !v.is_finite()) {
+            self.counts.nonfinite += 1;
+        } else if rgb.iter().any(|&v| v < 0.0) {
+            self.counts.negative += 1;
+        } else {
+            return false;
+        }
+        if self.policy == ValuePolicy::DropAndCount {
+            self.counts.dropped += 1;
+            return true;
+        }
+        false
+    }
+
     /// Adds `n` to the pixel's sample count (call once per sample, or once per pixel with
     /// the total; a pixel with samples but no contribution is stored too).
     pub fn add_samples(&mut self, pixel: PixelId, n: u32) {
-        self.select(pixel.0);
-        self.pixels[self.last].1.samples += n;
+        if self.open != Some(pixel.0) {
+            self.select(pixel.0);
+        }
+        self.open_samples += n;
     }
 
-    /// Makes `pixel` the `last` one (creating it if new) and `slots` its node index.
+    /// Makes `pixel` the open one: closes the open pixel, reopens `pixel` if it was closed.
+    #[cold]
     fn select(&mut self, pixel: u32) {
-        if self.pixels.get(self.last).is_some_and(|p| p.0 == pixel) {
+        self.close();
+        self.open = Some(pixel);
+        self.open_samples = 0;
+        let Some(r) = self.closed.remove(&pixel) else {
             return;
+        };
+        let run = &mut self.runs[r as usize];
+        run.dead = true;
+        self.open_samples = run.samples;
+        let range = run.start..run.start + run.len as usize;
+        self.garbage += run.len as usize;
+        match self.mode {
+            LogMode::Aggregated => {
+                self.open_nodes
+                    .extend_from_slice(&self.nodes[range.clone()]);
+                self.open_sums.extend_from_slice(&self.sums[range]);
+                for (i, &node) in self.open_nodes.iter().enumerate() {
+                    self.table.get_or_insert(node, i as u32);
+                }
+            }
+            LogMode::Samples => self.open_list.extend_from_slice(&self.list[range]),
         }
-        self.last = *self.index.entry(pixel).or_insert_with(|| {
-            self.pixels.push((pixel, PixelAcc::default()));
-            self.pixels.len() - 1
+    }
+
+    /// Moves the open pixel (if any) into the closed columns.
+    fn close(&mut self) {
+        let Some(pixel) = self.open.take() else {
+            return;
+        };
+        if self.garbage > 0 && self.garbage >= self.nodes.len().max(self.list.len()) / 2 {
+            self.compact();
+        }
+        let (start, len) = match self.mode {
+            LogMode::Aggregated => {
+                let start = self.nodes.len();
+                self.nodes.append(&mut self.open_nodes);
+                self.sums.append(&mut self.open_sums);
+                self.table.clear();
+                (start, self.nodes.len() - start)
+            }
+            LogMode::Samples => {
+                let start = self.list.len();
+                self.list.append(&mut self.open_list);
+                (start, self.list.len() - start)
+            }
+        };
+        self.closed.insert(pixel, self.runs.len() as u32);
+        self.runs.push(Run {
+            pixel,
+            samples: self.open_samples,
+            start,
+            len: u32::try_from(len).expect("fewer than 2^32 entries in one pixel"),
+            dead: false,
         });
-        self.slots.clear();
-        let sums = &self.pixels[self.last].1.sums;
-        self.slots.extend(
-            sums.iter()
-                .enumerate()
-                .map(|(i, &(node, _))| (node, i as u32)),
-        );
+    }
+
+    /// Drops the entries of dead runs (so reopening pixels over and over keeps memory bounded).
+    fn compact(&mut self) {
+        let mut at = 0;
+        let mut k = 0;
+        for i in 0..self.runs.len() {
+            let run = self.runs[i];
+            if run.dead {
+                continue;
+            }
+            let range = run.start..run.start + run.len as usize;
+            match self.mode {
+                LogMode::Aggregated => {
+                    self.nodes.copy_within(range.clone(), at);
+                    self.sums.copy_within(range, at);
+                }
+                LogMode::Samples => self.list.copy_within(range, at),
+            }
+            self.runs[k] = Run { start: at, ..run };
+            self.closed.insert(run.pixel, k as u32);
+            at += run.len as usize;
+            k += 1;
+        }
+        self.runs.truncate(k);
+        self.nodes.truncate(at.min(self.nodes.len()));
+        self.sums.truncate(at.min(self.sums.len()));
+        self.list.truncate(at.min(self.list.len()));
+        self.garbage = 0;
     }
 
     pub fn is_empty(&self) -> bool {
-        self.pixels.is_empty()
+        self.open.is_none() && self.runs.is_empty()
     }
 
     pub fn counts(&self) -> ValueCounts {
@@ -221,36 +436,99 @@ impl BlockBuilder {
         self.mode
     }
 
-    /// The pixels in id order, entries sorted by (node, sample), sums rounded to f32.
-    pub fn into_pixels(mut self) -> (Vec<PixelData>, ValueCounts) {
-        self.pixels.sort_unstable_by_key(|p| p.0);
-        let mut out = Vec::with_capacity(self.pixels.len());
-        for (pixel, acc) in self.pixels {
-            let entries: Vec<Entry> = match self.mode {
+    /// Empties the builder, keeping its memory for the next block.
+    pub fn clear(&mut self) {
+        self.open = None;
+        self.open_samples = 0;
+        self.open_nodes.clear();
+        self.open_sums.clear();
+        self.open_list.clear();
+        self.table.clear();
+        self.runs.clear();
+        self.closed.clear();
+        self.garbage = 0;
+        self.nodes.clear();
+        self.sums.clear();
+        self.list.clear();
+        self.counts = ValueCounts::default();
+    }
+
+    /// The live runs in pixel order.
+    fn sorted_runs(&mut self) -> Vec<Run> {
+        self.close();
+        let mut runs: Vec<Run> = self.runs.iter().filter(|r| !r.dead).copied().collect();
+        if !runs.is_sorted_by_key(|r| r.pixel) {
+            runs.sort_unstable_by_key(|r| r.pixel);
+        }
+        runs
+    }
+
+    /// The pixels as columns in pixel order, into `out` (cleared first), each pixel's entries
+    /// in the order they were first added — not sorted by node: for the writer's spill,
+    /// which sorts them once the final node ids are known. Sums are rounded to f32.
+    pub(crate) fn columns(&mut self, out: &mut ColumnScratch) {
+        let runs = self.sorted_runs();
+        out.pixels.clear();
+        out.nodes.clear();
+        out.rgb.clear();
+        out.samples.clear();
+        out.pixels
+            .extend(runs.iter().map(|r| (r.pixel, r.samples, r.len)));
+        for r in &runs {
+            let range = r.start..r.start + r.len as usize;
+            match self.mode {
                 LogMode::Aggregated => {
-                    // One entry per node: the order among equal keys cannot matter.
-                    let mut sums = acc.sums;
-                    sums.sort_unstable_by_key(|&(node, _)| node);
-                    sums.into_iter()
-                        .map(|(node, s)| Entry {
-                            node,
-                            sample: 0,
-                            rgb: [s[0] as f32, s[1] as f32, s[2] as f32],
-                        })
-                        .collect()
+                    out.nodes.extend_from_slice(&self.nodes[range.clone()]);
+                    out.rgb
+                        .extend(self.sums[range].iter().map(|s| s.map(|v| v as f32)));
                 }
                 LogMode::Samples => {
-                    let mut list = acc.list;
-                    list.sort_by_key(|e| (e.node, e.sample));
-                    list
+                    for e in &self.list[range] {
+                        out.nodes.push(e.node);
+                        out.rgb.push(e.rgb);
+                        out.samples.push(e.sample);
+                    }
                 }
-            };
-            out.push(PixelData {
-                pixel,
-                samples: acc.samples,
-                entries,
-            });
+            }
         }
+    }
+
+    /// The pixels in id order, entries sorted by (node, sample), sums rounded to f32.
+    pub fn into_pixels(mut self) -> (Vec<PixelData>, ValueCounts) {
+        let runs = self.sorted_runs();
+        let out = runs
+            .iter()
+            .map(|r| {
+                let range = r.start..r.start + r.len as usize;
+                let entries = match self.mode {
+                    LogMode::Aggregated => {
+                        let mut e: Vec<Entry> = self.nodes[range.clone()]
+                            .iter()
+                            .zip(&self.sums[range])
+                            .map(|(&node, s)| Entry {
+                                node,
+                                sample: 0,
+                                rgb: s.map(|v| v as f32),
+                            })
+                            .collect();
+                        // One entry per node: the order among equal keys cannot matter.
+                        e.sort_unstable_by_key(|e| e.node);
+                        e
+                    }
+                    LogMode::Samples => {
+                        let mut e = self.list[range].to_vec();
+                        // Stable: entries equal in (node, sample) keep the order added.
+                        e.sort_by_key(|e| (e.node, e.sample));
+                        e
+                    }
+                };
+                PixelData {
+                    pixel: r.pixel,
+                    samples: r.samples,
+                    entries,
+                }
+            })
+            .collect();
         (out, self.counts)
     }
 }
@@ -295,6 +573,28 @@ fn needs_escape(v: f32) -> bool {
     !v.is_finite() || !(0.0..=F16_MAX).contains(&v) || (v != 0.0 && v < F16_MIN_NORMAL)
 }
 
+/// A block's contents as columns, pixels in increasing id order: what [`encode_columns`]
+/// encodes.
+#[derive(Debug, Clone, Copy)]
+pub struct Columns<'a> {
+    /// Per pixel: (pixel id, sample count, entry count).
+    pub pixels: &'a [(u32, u32, u32)],
+    /// Every entry's node id, pixel after pixel.
+    pub nodes: &'a [u32],
+    pub rgb: &'a [[f32; 3]],
+    /// Samples mode: every entry's sample index; empty in aggregated mode.
+    pub samples: &'a [u32],
+}
+
+/// `values` as little-endian bytes: borrowed on little-endian machines.
+fn le_bytes<T: bytemuck::Pod>(values: &[T], swap: impl Fn(&T) -> Vec<u8>) -> Cow<'_, [u8]> {
+    if cfg!(target_endian = "little") {
+        Cow::Borrowed(bytemuck::cast_slice(values))
+    } else {
+        Cow::Owned(values.iter().flat_map(swap).collect())
+    }
+}
+
 /// Encodes a block: the 64-byte header followed by the payload. `pixels` must be sorted by
 /// pixel id with entries sorted by (node, sample); `n_nodes` decides the node id width.
 pub fn encode_block(
@@ -305,59 +605,111 @@ pub fn encode_block(
     codec: BlockCodec,
     n_nodes: u32,
 ) -> (Vec<u8>, SegmentSizes) {
+    let heads: Vec<(u32, u32, u32)> = pixels
+        .iter()
+        .map(|p| (p.pixel, p.samples, p.entries.len() as u32))
+        .collect();
+    let entries = pixels.iter().flat_map(|p| &p.entries);
+    let nodes: Vec<u32> = entries.clone().map(|e| e.node).collect();
+    let rgb: Vec<[f32; 3]> = entries.clone().map(|e| e.rgb).collect();
+    let samples: Vec<u32> = if mode == LogMode::Samples {
+        entries.map(|e| e.sample).collect()
+    } else {
+        Vec::new()
+    };
+    let cols = Columns {
+        pixels: &heads,
+        nodes: &nodes,
+        rgb: &rgb,
+        samples: &samples,
+    };
+    encode_columns(index, &cols, mode, colour, codec, n_nodes)
+}
+
+/// [`encode_block`] from columns. The order of a pixel's entries is stored as given
+/// (readers of a log require them sorted by (node, sample)).
+///
+/// # Panics
+/// If the columns' lengths disagree (entry counts, `samples` present exactly in samples
+/// mode).
+pub fn encode_columns(
+    index: u32,
+    cols: &Columns<'_>,
+    mode: LogMode,
+    colour: ColourCodec,
+    codec: BlockCodec,
+    n_nodes: u32,
+) -> (Vec<u8>, SegmentSizes) {
+    let n_entries = cols.nodes.len();
+    assert_eq!(cols.rgb.len(), n_entries, "one colour per entry");
+    assert_eq!(
+        cols.samples.len(),
+        if mode == LogMode::Samples {
+            n_entries
+        } else {
+            0
+        },
+        "sample indices exactly in samples mode"
+    );
+    assert_eq!(
+        cols.pixels.iter().map(|p| p.2 as usize).sum::<usize>(),
+        n_entries,
+        "the pixels' entry counts add up to the entries"
+    );
     let node_width: usize = if n_nodes <= 1 << 16 { 2 } else { 4 };
-    let first_pixel = pixels.first().map_or(0, |p| p.pixel);
-    let last_pixel = pixels.last().map_or(0, |p| p.pixel);
-    let n_entries: usize = pixels.iter().map(|p| p.entries.len()).sum();
-    let mut seg: [Vec<u8>; SEGMENTS] = Default::default();
+    let first_pixel = cols.pixels.first().map_or(0, |p| p.0);
+    let last_pixel = cols.pixels.last().map_or(0, |p| p.0);
+    let mut pixel_col = Vec::with_capacity(cols.pixels.len() * 3);
     let mut prev = first_pixel;
-    for p in pixels {
-        put_varint(&mut seg[0], u64::from(p.pixel - prev));
-        prev = p.pixel;
-        put_varint(&mut seg[0], u64::from(p.samples));
-        put_varint(&mut seg[0], p.entries.len() as u64);
+    for &(pixel, samples, n) in cols.pixels {
+        put_varint(&mut pixel_col, u64::from(pixel - prev));
+        prev = pixel;
+        put_varint(&mut pixel_col, u64::from(samples));
+        put_varint(&mut pixel_col, u64::from(n));
     }
-    seg[1].reserve(n_entries * node_width);
-    seg[2].reserve(n_entries * if colour == ColourCodec::F32 { 12 } else { 6 });
-    if mode == LogMode::Samples {
-        seg[3].reserve(n_entries * 4);
-    }
+    let node_col: Cow<[u8]> = if node_width == 2 {
+        Cow::Owned(
+            cols.nodes
+                .iter()
+                .flat_map(|&n| (n as u16).to_le_bytes())
+                .collect(),
+        )
+    } else {
+        le_bytes(cols.nodes, |n| n.to_le_bytes().to_vec())
+    };
+    let mut escapes = Vec::new();
     let mut n_escapes = 0u32;
-    let mut k = 0u32;
-    for p in pixels {
-        for e in &p.entries {
-            if node_width == 2 {
-                seg[1].extend_from_slice(&(e.node as u16).to_le_bytes());
-            } else {
-                seg[1].extend_from_slice(&e.node.to_le_bytes());
-            }
-            match colour {
-                ColourCodec::F32 => {
-                    for c in e.rgb {
-                        seg[2].extend_from_slice(&c.to_le_bytes());
+    let colour_col: Cow<[u8]> = match colour {
+        ColourCodec::F32 => le_bytes(cols.rgb, |c| {
+            c.iter().flat_map(|v| v.to_le_bytes()).collect()
+        }),
+        ColourCodec::F16 => {
+            let mut out = Vec::with_capacity(n_entries * 6);
+            for (k, rgb) in cols.rgb.iter().enumerate() {
+                if rgb.iter().any(|&v| needs_escape(v)) {
+                    out.extend_from_slice(&[0u8; 6]);
+                    escapes.extend_from_slice(&(k as u32).to_le_bytes());
+                    for c in rgb {
+                        escapes.extend_from_slice(&c.to_le_bytes());
                     }
-                }
-                ColourCodec::F16 => {
-                    if e.rgb.iter().any(|&v| needs_escape(v)) {
-                        seg[2].extend_from_slice(&[0u8; 6]);
-                        seg[4].extend_from_slice(&k.to_le_bytes());
-                        for c in e.rgb {
-                            seg[4].extend_from_slice(&c.to_le_bytes());
-                        }
-                        n_escapes += 1;
-                    } else {
-                        for c in e.rgb {
-                            seg[2].extend_from_slice(&f16::from_f32(c).to_le_bytes());
-                        }
+                    n_escapes += 1;
+                } else {
+                    for &c in rgb {
+                        out.extend_from_slice(&f16::from_f32(c).to_le_bytes());
                     }
                 }
             }
-            if mode == LogMode::Samples {
-                seg[3].extend_from_slice(&e.sample.to_le_bytes());
-            }
-            k += 1;
+            Cow::Owned(out)
         }
-    }
+    };
+    let sample_col = le_bytes(cols.samples, |s| s.to_le_bytes().to_vec());
+    let seg: [Cow<[u8]>; SEGMENTS] = [
+        Cow::Owned(pixel_col),
+        node_col,
+        colour_col,
+        sample_col,
+        Cow::Owned(escapes),
+    ];
     let elem = [
         1,
         node_width,
@@ -412,7 +764,7 @@ pub fn encode_block(
             LogMode::Samples => 1,
         },
         node_width: node_width as u8,
-        n_pixels: pixels.len() as u32,
+        n_pixels: cols.pixels.len() as u32,
         n_entries: n_entries as u64,
         first_pixel,
         last_pixel,
@@ -945,6 +1297,207 @@ mod tests {
         assert_eq!(rgb[0], (1000.0 * f64::from(0.1f32)) as f32);
         assert_eq!(rgb[1], 1e11);
         assert_eq!(px[0].samples, 1000);
+    }
+
+    #[test]
+    fn value_checks_count_exactly_what_is_unusual() {
+        let mut b = BlockBuilder::new(LogMode::Aggregated, ValuePolicy::DropAndCount);
+        // Kept, uncounted: exponents whose bits OR to all ones, -0.0, the largest finite.
+        for rgb in [[1.5, 3.0, 0.0], [-0.0, 0.0, 2.0], [f32::MAX, 1e-38, 0.0]] {
+            b.add(PixelId(0), NodeId(1), 0, rgb);
+        }
+        for rgb in [[f32::INFINITY, 0.0, 0.0], [0.0, f32::NEG_INFINITY, 0.0]] {
+            b.add(PixelId(0), NodeId(1), 0, rgb);
+        }
+        b.add(PixelId(0), NodeId(1), 0, [0.0, 0.0, -1e-30]);
+        let (px, counts) = b.into_pixels();
+        assert_eq!(
+            counts,
+            ValueCounts {
+                contributions: 6,
+                nonfinite: 2,
+                negative: 1,
+                dropped: 3
+            }
+        );
+        let rgb = px[0].entries[0].rgb;
+        assert_eq!(
+            rgb[0].to_bits(),
+            ((f64::from(f32::MAX) + 1.5) as f32).to_bits()
+        );
+        // -0.0 first added to a sum is +0 (0 + x), as before.
+        let mut b = BlockBuilder::new(LogMode::Aggregated, ValuePolicy::Keep);
+        b.add(PixelId(0), NodeId(1), 0, [-0.0, f32::NAN, -2.0]);
+        let (px, counts) = b.into_pixels();
+        assert_eq!(px[0].entries[0].rgb[0].to_bits(), 0);
+        assert!(px[0].entries[0].rgb[1].is_nan());
+        assert_eq!(
+            (counts.nonfinite, counts.negative, counts.dropped),
+            (1, 0, 0)
+        );
+    }
+
+    /// A pixel id and its contributions (node, sample, rgb), in the pixel's own order.
+    type Stream = (u32, Vec<(u32, u32, [f32; 3])>);
+
+    /// Contributions of a few pixels.
+    fn pixel_streams() -> Vec<Stream> {
+        let mut x = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        (0..7u32)
+            .map(|p| {
+                let n = (next() % 300) as usize;
+                let stream = (0..n)
+                    .map(|i| {
+                        let node = (next() % 40) as u32 * 1000;
+                        let v = (next() % 1_000_000) as f32 * 1e-3;
+                        (node, i as u32 / 4, [v, v * 1e-7, v * 3e5])
+                    })
+                    .collect();
+                (p * 13 + 5, stream)
+            })
+            .collect()
+    }
+
+    /// The builder's result, sums done naively (f64, in each pixel's order).
+    fn naive(streams: &[Stream], mode: LogMode) -> Vec<PixelData> {
+        let mut out: Vec<PixelData> = streams
+            .iter()
+            .map(|(pixel, stream)| {
+                let mut entries: Vec<Entry> = match mode {
+                    LogMode::Aggregated => {
+                        let mut sums: Vec<(u32, [f64; 3])> = Vec::new();
+                        for &(node, _, rgb) in stream {
+                            match sums.iter_mut().find(|s| s.0 == node) {
+                                Some(s) => (0..3).for_each(|c| s.1[c] += f64::from(rgb[c])),
+                                None => sums.push((node, rgb.map(|v| 0.0 + f64::from(v)))),
+                            }
+                        }
+                        sums.into_iter()
+                            .map(|(node, s)| Entry {
+                                node,
+                                sample: 0,
+                                rgb: s.map(|v| v as f32),
+                            })
+                            .collect()
+                    }
+                    LogMode::Samples => stream
+                        .iter()
+                        .map(|&(node, sample, rgb)| Entry { node, sample, rgb })
+                        .collect(),
+                };
+                entries.sort_by_key(|e| (e.node, e.sample));
+                PixelData {
+                    pixel: *pixel,
+                    samples: stream.len() as u32,
+                    entries,
+                }
+            })
+            .collect();
+        out.sort_by_key(|p| p.pixel);
+        out
+    }
+
+    #[test]
+    fn any_interleaving_of_pixels_gives_the_same_block() {
+        let streams = pixel_streams();
+        for mode in [LogMode::Aggregated, LogMode::Samples] {
+            let want = naive(&streams, mode);
+            // Pixel after pixel; round robin one contribution at a time (every add
+            // reopens a pixel, and compaction runs over and over); reverse round robin.
+            for style in 0..3 {
+                let mut b = BlockBuilder::new(mode, ValuePolicy::Keep);
+                let mut order: Vec<(usize, usize)> = Vec::new();
+                let longest = streams.iter().map(|s| s.1.len()).max().unwrap();
+                match style {
+                    0 => {
+                        for (k, s) in streams.iter().enumerate() {
+                            order.extend((0..s.1.len()).map(|i| (k, i)));
+                        }
+                    }
+                    _ => {
+                        for i in 0..longest {
+                            for k in 0..streams.len() {
+                                let k = if style == 2 { streams.len() - 1 - k } else { k };
+                                if i < streams[k].1.len() {
+                                    order.push((k, i));
+                                }
+                            }
+                        }
+                    }
+                }
+                for (k, i) in order {
+                    let (pixel, stream) = &streams[k];
+                    let (node, sample, rgb) = stream[i];
+                    b.add(PixelId(*pixel), NodeId(node), sample, rgb);
+                    b.add_samples(PixelId(*pixel), 1);
+                }
+                // The spill's columns hold the same entries, in the order first added.
+                let mut cols = ColumnScratch::default();
+                b.columns(&mut cols);
+                let heads: Vec<(u32, u32, u32)> = want
+                    .iter()
+                    .map(|p| (p.pixel, p.samples, p.entries.len() as u32))
+                    .collect();
+                assert_eq!(cols.pixels, heads, "{mode:?} style {style}");
+                let (got, _) = b.into_pixels();
+                assert!(same(&got, &want), "{mode:?} style {style}");
+                let mut at = 0;
+                for p in &got {
+                    let mut spilled: Vec<Entry> = (at..at + p.entries.len())
+                        .map(|i| Entry {
+                            node: cols.nodes[i],
+                            sample: cols.samples.get(i).copied().unwrap_or(0),
+                            rgb: cols.rgb[i],
+                        })
+                        .collect();
+                    at += p.entries.len();
+                    spilled.sort_by_key(|e| (e.node, e.sample));
+                    assert!(same(
+                        &[PixelData {
+                            entries: spilled,
+                            ..p.clone()
+                        }],
+                        std::slice::from_ref(p)
+                    ));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn columns_keep_the_order_given() {
+        let pixels = [(4u32, 2u32, 3u32), (9, 1, 1)];
+        let nodes = [7u32, 2, 5, 1];
+        let rgb = [
+            [1.0f32, 2.0, 3.0],
+            [4.0, 5.0, 6.0],
+            [7.0, 8.0, 9.0],
+            [0.5; 3],
+        ];
+        let cols = Columns {
+            pixels: &pixels,
+            nodes: &nodes,
+            rgb: &rgb,
+            samples: &[],
+        };
+        for codec in [BlockCodec::Raw, BlockCodec::Zstd(1)] {
+            let (bytes, _) =
+                encode_columns(3, &cols, LogMode::Aggregated, ColourCodec::F32, codec, 8);
+            let v = BlockView::decode(&bytes, 0, 10, 8).unwrap();
+            assert_eq!((0..4).map(|i| v.node(i)).collect::<Vec<_>>(), nodes);
+            assert_eq!(v.colours_f32().as_ref(), &rgb);
+            assert_eq!(v.pixels[1].pixel, PixelId(9));
+            assert!(
+                v.check_sorted().is_err(),
+                "unsorted entries are stored as given"
+            );
+        }
     }
 
     #[test]

@@ -15,15 +15,19 @@
 //! 3. Per tile (or row range), on its own thread, fill a [`BlockBuilder`] from
 //!    [`LogWriter::new_block`]: [`BlockBuilder::add`] for every contribution (pixel, the node of
 //!    its whole event string, sample index, RGB), [`BlockBuilder::add_samples`] for the
-//!    pixel's sample count. Then [`LogWriter::submit`] it. Tiles may arrive in any order, from
-//!    any number of threads; each pixel belongs to exactly one block.
+//!    pixel's sample count. Then [`LogWriter::submit`] it, or keep one block per thread and
+//!    [`LogWriter::submit_and_clear`] it after each tile (its memory is reused). Tiles may
+//!    arrive in any order, from any number of threads; each pixel belongs to exactly one
+//!    block. Adding a pixel's contributions together is fastest (the builder keeps one
+//!    pixel open); any order gives the same log.
 //! 4. [`LogWriter::finish`] writes the log and returns a [`LogSummary`];
 //!    [`LogWriter::abort`] (or dropping the writer) throws everything away.
 //!
 //! # Guarantees
 //!
 //! - **Bounded memory.** A submitted block is encoded at once and appended to a *spill file*
-//!   next to the log (`<log>.spill-<pid>-<n>`, raw f32 blocks: about the size of a raw log,
+//!   next to the log (`<log>.spill-<pid>-<n>`, raw f32 blocks with each pixel's entries in
+//!   the order they were first added — `finish` sorts them by final node id: about the size of a raw log,
 //!   so the folder needs room for both until `finish` removes it); the writer keeps only a
 //!   few numbers per block (and one bit per pixel, to reject a pixel submitted twice).
 //!   `finish` reads the spill back through a memory map and encodes the output blocks in
@@ -121,6 +125,7 @@
 //! # }
 //! ```
 
+use std::borrow::Cow;
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 use std::fs::{self, File, OpenOptions};
@@ -134,7 +139,8 @@ use rayon::prelude::*;
 
 use crate::event::{Alphabet, Event};
 use crate::log::block::{
-    BlockBuilder, BlockView, Entry, PixelData, SEGMENTS, SegmentSizes, ValueCounts, encode_block,
+    BlockBuilder, BlockView, ColumnScratch, Columns, SEGMENTS, SegmentSizes, ValueCounts,
+    encode_columns,
 };
 use crate::log::error::LogError;
 use crate::log::format::{
@@ -489,41 +495,64 @@ fn encode_out_block(
     n_nodes: u32,
     number: u32,
 ) -> OutBlock {
-    let pixels: Vec<PixelData> = spans
+    let colours: Vec<Cow<'_, [[f32; 3]]>> = views.iter().map(|v| v.colours_f32()).collect();
+    let total: usize = spans
         .iter()
-        .map(|&(i, k)| {
-            let v = &views[i as usize];
-            let span = v.pixels[k as usize];
-            let range = span.start as usize..(span.start + span.len) as usize;
-            let mut entries: Vec<Entry> = range
-                .map(|k| Entry {
-                    node: perm[v.node(k) as usize],
-                    sample: v.sample(k),
-                    rgb: v.rgb(k),
-                })
-                .collect();
-            if opts.mode == LogMode::Aggregated {
-                // A pixel has one entry per node (the renumbering is a bijection).
-                entries.sort_unstable_by_key(|e| e.node);
-            } else {
-                // Stable: entries equal in (node, sample) keep the order they were added in.
-                entries.sort_by_key(|e| (e.node, e.sample));
+        .map(|&(i, k)| views[i as usize].pixels[k as usize].len as usize)
+        .sum();
+    let samples_mode = opts.mode == LogMode::Samples;
+    let mut pixels = Vec::with_capacity(spans.len());
+    let mut nodes = Vec::with_capacity(total);
+    let mut rgb = Vec::with_capacity(total);
+    let mut samples = Vec::with_capacity(if samples_mode { total } else { 0 });
+    // Per pixel, its entries' (final node, [sample,] position) sorted: the position makes
+    // the sort stable, so entries equal in (node, sample) keep the order they were added in
+    // (aggregated pixels have one entry per node: the renumbering is a bijection).
+    let mut by_node: Vec<u64> = Vec::new();
+    let mut by_node_sample: Vec<(u32, u32, u32)> = Vec::new();
+    for &(i, k) in spans {
+        let v = &views[i as usize];
+        let c = &colours[i as usize];
+        let span = v.pixels[k as usize];
+        pixels.push((span.pixel.0, span.samples, span.len));
+        let range = span.start..span.start + span.len;
+        if samples_mode {
+            by_node_sample.clear();
+            by_node_sample.extend(
+                range.map(|k| (perm[v.node(k as usize) as usize], v.sample(k as usize), k)),
+            );
+            by_node_sample.sort_unstable();
+            for &(node, sample, k) in &by_node_sample {
+                nodes.push(node);
+                samples.push(sample);
+                rgb.push(c[k as usize]);
             }
-            PixelData {
-                pixel: span.pixel.0,
-                samples: span.samples,
-                entries,
+        } else {
+            by_node.clear();
+            by_node.extend(
+                range.map(|k| u64::from(perm[v.node(k as usize) as usize]) << 32 | u64::from(k)),
+            );
+            by_node.sort_unstable();
+            for &key in &by_node {
+                nodes.push((key >> 32) as u32);
+                rgb.push(c[key as u32 as usize]);
             }
-        })
-        .collect();
-    let (bytes, sizes) = encode_block(number, &pixels, opts.mode, opts.colour, opts.codec, n_nodes);
+        }
+    }
+    let cols = Columns {
+        pixels: &pixels,
+        nodes: &nodes,
+        rgb: &rgb,
+        samples: &samples,
+    };
+    let (bytes, sizes) = encode_columns(number, &cols, opts.mode, opts.colour, opts.codec, n_nodes);
     OutBlock {
         bytes,
         sizes,
-        first_pixel: pixels[0].pixel,
-        last_pixel: pixels[pixels.len() - 1].pixel,
+        first_pixel: pixels[0].0,
+        last_pixel: pixels[pixels.len() - 1].0,
         n_pixels: pixels.len() as u32,
-        n_entries: pixels.iter().map(|p| p.entries.len() as u64).sum(),
+        n_entries: total as u64,
     }
 }
 
@@ -640,7 +669,23 @@ impl LogWriter {
     /// pixel id is outside the image, a node id was not made by [`trie`](LogWriter::trie),
     /// or a pixel was already submitted in another block. An I/O error writing the spill
     /// file is returned here and by every later `submit` and `finish`.
-    pub fn submit(&self, block: BlockBuilder) -> Result<(), LogError> {
+    pub fn submit(&self, mut block: BlockBuilder) -> Result<(), LogError> {
+        self.submit_and_clear(&mut block)
+    }
+
+    /// [`submit`](LogWriter::submit) for a block the caller keeps: it is empty afterwards
+    /// (whether or not the submission succeeded) and keeps its memory, so a render thread
+    /// that fills one block per tile allocates nothing once warm.
+    ///
+    /// # Errors
+    /// As [`submit`](LogWriter::submit).
+    pub fn submit_and_clear(&self, block: &mut BlockBuilder) -> Result<(), LogError> {
+        let result = self.submit_columns(block);
+        block.clear();
+        result
+    }
+
+    fn submit_columns(&self, block: &mut BlockBuilder) -> Result<(), LogError> {
         if block.mode() != self.opts.mode {
             return Err(LogError::usage(format!(
                 "a block built for {:?} mode was submitted to a {:?}-mode log \
@@ -652,51 +697,75 @@ impl LogWriter {
         if let Some(e) = &lock(&self.spill).failed {
             return Err(e.clone());
         }
-        let (pixels, counts) = block.into_pixels();
-        if pixels.is_empty() {
-            lock(&self.spill).counts.add(&counts);
+        let counts = block.counts();
+        let mut cols = std::mem::take(&mut block.scratch);
+        block.columns(&mut cols);
+        let result = self.spill_columns(&cols, &counts);
+        block.scratch = cols;
+        result
+    }
+
+    /// Checks a block's columns and appends them to the spill file, each pixel's entries
+    /// in the order they were added (`finish` sorts them by final node id).
+    fn spill_columns(&self, cols: &ColumnScratch, counts: &ValueCounts) -> Result<(), LogError> {
+        if cols.pixels.is_empty() {
+            lock(&self.spill).counts.add(counts);
             return Ok(());
         }
-        let n_nodes = self.trie.len() as u64;
-        for p in &pixels {
-            if u64::from(p.pixel) >= self.n_pixels {
+        for &(pixel, _, _) in &cols.pixels {
+            if u64::from(pixel) >= self.n_pixels {
                 return Err(LogError::usage(format!(
-                    "pixel id {} is outside the {} × {} image",
-                    p.pixel, self.info.width, self.info.height
+                    "pixel id {pixel} is outside the {} × {} image",
+                    self.info.width, self.info.height
                 )));
             }
             if let Some((x0, y0, x1, y1)) = self.info.crop {
-                let (x, y) = (p.pixel % self.info.width, p.pixel / self.info.width);
+                let (x, y) = (pixel % self.info.width, pixel / self.info.width);
                 if x < x0 || x >= x1 || y < y0 || y >= y1 {
                     return Err(LogError::usage(format!(
                         "pixel ({x}, {y}) is outside the crop window ({x0}, {y0})–({x1}, {y1})"
                     )));
                 }
             }
-            if let Some(e) = p.entries.iter().find(|e| u64::from(e.node) >= n_nodes) {
-                return Err(LogError::usage(format!(
-                    "pixel id {}: node id {} was not made by this writer's trie ({} nodes)",
-                    p.pixel, e.node, n_nodes
-                )));
+        }
+        let n_nodes = self.trie.len() as u64;
+        let max_node = cols.nodes.iter().copied().max().unwrap_or(0);
+        if u64::from(max_node) >= n_nodes {
+            // The first pixel holding a bad id, for the message.
+            let mut at = 0usize;
+            for &(pixel, _, n) in &cols.pixels {
+                let range = at..at + n as usize;
+                at = range.end;
+                if let Some(&node) = cols.nodes[range].iter().find(|&&v| u64::from(v) >= n_nodes) {
+                    return Err(LogError::usage(format!(
+                        "pixel id {pixel}: node id {node} was not made by this writer's trie \
+                         ({n_nodes} nodes)"
+                    )));
+                }
             }
         }
-        for (k, p) in pixels.iter().enumerate() {
-            if !self.seen.insert(p.pixel) {
-                for q in &pixels[..k] {
-                    self.seen.remove(q.pixel);
+        for (k, &(pixel, _, _)) in cols.pixels.iter().enumerate() {
+            if !self.seen.insert(pixel) {
+                for &(q, _, _) in &cols.pixels[..k] {
+                    self.seen.remove(q);
                 }
-                let (x, y) = (p.pixel % self.info.width, p.pixel / self.info.width);
+                let (x, y) = (pixel % self.info.width, pixel / self.info.width);
                 return Err(LogError::usage(format!(
-                    "pixel ({x}, {y}) (id {}) was already submitted in another block; \
-                     every pixel belongs to exactly one block",
-                    p.pixel
+                    "pixel ({x}, {y}) (id {pixel}) was already submitted in another block; \
+                     every pixel belongs to exactly one block"
                 )));
             }
         }
         let index = self.next_spill_index.fetch_add(1, Ordering::Relaxed);
-        let (mut bytes, _) = encode_block(
+        let columns = Columns {
+            pixels: &cols.pixels,
+            nodes: &cols.nodes,
+            rgb: &cols.rgb,
+            samples: &cols.samples,
+        };
+        let (mut bytes, _) = encode_columns(
             index,
-            &pixels,
+            &columns,
             self.opts.mode,
             ColourCodec::F32,
             BlockCodec::Raw,
@@ -705,13 +774,12 @@ impl LogWriter {
         let meta = SpillBlock {
             offset: 0,
             len: bytes.len() as u64,
-            first_pixel: pixels[0].pixel,
-            last_pixel: pixels[pixels.len() - 1].pixel,
-            n_pixels: pixels.len() as u32,
-            n_entries: pixels.iter().map(|p| p.entries.len() as u64).sum(),
+            first_pixel: cols.pixels[0].0,
+            last_pixel: cols.pixels[cols.pixels.len() - 1].0,
+            n_pixels: cols.pixels.len() as u32,
+            n_entries: cols.nodes.len() as u64,
         };
-        let samples: u64 = pixels.iter().map(|p| u64::from(p.samples)).sum();
-        drop(pixels);
+        let samples: u64 = cols.pixels.iter().map(|p| u64::from(p.1)).sum();
         // Spill blocks start 64-aligned, so their columns are read in place from the map.
         bytes.resize(align_up(bytes.len() as u64) as usize, 0);
 
@@ -731,7 +799,7 @@ impl LogWriter {
         }
         spill.len += bytes.len() as u64;
         spill.blocks.push(SpillBlock { offset, ..meta });
-        spill.counts.add(&counts);
+        spill.counts.add(counts);
         spill.samples += samples;
         Ok(())
     }

@@ -148,15 +148,36 @@ impl ChildCache {
 }
 
 impl TileSink<'_> {
-    /// The child of `parent` by `e`, whose [`World`] key is `key`.
-    #[inline]
-    fn child(&mut self, parent: NodeId, e: Event, key: u64) -> NodeId {
+    /// The child of `parent` by `e`, whose [`World`] key is `key`: inline when the sink's
+    /// cache holds it.
+    #[inline(always)]
+    fn child(&mut self, parent: NodeId, e: &Event, key: u64) -> NodeId {
         let Some(w) = self.writer else {
             return parent;
         };
+        let cache = &self.cache;
+        // A key with an event key was interned by `child_miss`, which allocated the sets.
+        if let Some(&event_key) = cache.event_keys.get(key as usize)
+            && event_key != u32::MAX
+        {
+            let tag = u64::from(parent.0) << 32 | u64::from(event_key);
+            let set = &cache.sets[ChildCache::set(tag)];
+            if set[0].0 == tag {
+                return NodeId(set[0].1);
+            }
+            if set[1].0 == tag {
+                return NodeId(set[1].1);
+            }
+        }
+        self.child_miss(w, parent, e, key)
+    }
+
+    /// [`TileSink::child`] through the shared trie, remembered in the cache.
+    #[inline(never)]
+    fn child_miss(&mut self, w: &LogWriter, parent: NodeId, e: &Event, key: u64) -> NodeId {
         // Keys are small (shape and lobe, or light); a huge one just bypasses the cache.
         if key >= WORLD_KEYS {
-            return w.trie().child(parent, e);
+            return w.trie().child(parent, *e);
         }
         let cache = &mut self.cache;
         if cache.sets.is_empty() {
@@ -167,17 +188,11 @@ impl TileSink<'_> {
             cache.event_keys.resize(key + 1, u32::MAX);
         }
         if cache.event_keys[key] == u32::MAX {
-            cache.event_keys[key] = w.trie().intern(e).0;
+            cache.event_keys[key] = w.trie().intern(*e).0;
         }
         let event_key = cache.event_keys[key];
         let tag = u64::from(parent.0) << 32 | u64::from(event_key);
         let set = &mut cache.sets[ChildCache::set(tag)];
-        if set[0].0 == tag {
-            return NodeId(set[0].1);
-        }
-        if set[1].0 == tag {
-            return NodeId(set[1].1);
-        }
         let child = w.trie().child_key(parent, EventKey(event_key));
         *set = [(tag, child.0), set[0]];
         child
@@ -210,7 +225,7 @@ impl PathSink for TileSink<'_> {
     }
 
     fn extend(&mut self, p: &Prefix, e: Event, key: u64) -> Prefix {
-        let node = self.child(p.node, e, key);
+        let node = self.child(p.node, &e, key);
         let cursor = match (self.set, &p.cursor) {
             (Some(s), Some(c)) => {
                 let mut c = c.clone();
@@ -227,7 +242,7 @@ impl PathSink for TileSink<'_> {
             *a += f64::from(v);
         }
         if self.writer.is_some() {
-            let node = self.child(p.node, terminator, key);
+            let node = self.child(p.node, &terminator, key);
             if let Some(block) = self.block.as_mut() {
                 block.add(self.pixel, node, self.sample, rgb.to_array());
             }
@@ -329,7 +344,10 @@ pub fn render(
             // Uncontended: only this worker thread locks its sink.
             let mut guard = sinks[thread].0.lock().unwrap_or_else(|e| e.into_inner());
             let sink = &mut *guard;
-            sink.block = writer.as_ref().map(|w| w.new_block());
+            // One block per sink, emptied by each submission: its memory is reused.
+            if sink.block.is_none() {
+                sink.block = writer.as_ref().map(|w| w.new_block());
+            }
             let mut st = TraceStats::default();
             let mut seeds = PixelSeeds::default();
             let x1 = (x0 + TILE).min(width);
@@ -353,8 +371,8 @@ pub fn render(
                     tile_ref.extend(sink.reference.iter().map(|r| r.map(|v| (v * inv) as f32)));
                 }
             }
-            if let (Some(w), Some(b)) = (writer.as_ref(), sink.block.take())
-                && let Err(e) = w.submit(b)
+            if let (Some(w), Some(b)) = (writer.as_ref(), sink.block.as_mut())
+                && let Err(e) = w.submit_and_clear(b)
             {
                 cancel.store(true, Ordering::Relaxed);
                 let mut f = failure.lock().unwrap_or_else(|e| e.into_inner());
