@@ -1083,7 +1083,12 @@ fn assemble(p: &Pieces) -> Vec<u8> {
         &p.header,
         p.header.len() as u64,
     );
-    let tz = zstd::bulk::compress(&p.trie, 3).unwrap();
+    // As the writer: zstd level 1, one frame per MiB of raw bytes, concatenated.
+    let tz: Vec<u8> = p
+        .trie
+        .chunks(1 << 20)
+        .flat_map(|c| zstd::bulk::compress(c, 1).unwrap())
+        .collect();
     let trie_offset = section(&mut out, SECTION_TRIE, 1, &tz, p.trie.len() as u64);
     let first_block_offset = out.len() as u64;
     let mut index = Vec::new();

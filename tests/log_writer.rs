@@ -1057,6 +1057,22 @@ fn wide_node_ids() {
         }
     }
     assert_eq!(n, (0..90_000).filter(|k| k % 977 == 0).count());
+    // Its trie (> 1 MiB raw) is stored as several concatenated zstd frames, which the reader
+    // decodes as one stream.
+    let bytes = std::fs::read(&path).unwrap();
+    let footer = Footer::from_bytes(&bytes[bytes.len() - FOOTER_LEN..], 0).unwrap();
+    let at = footer.trie_offset as usize;
+    let f = SectionFrame::from_bytes(&bytes[at..], SECTION_TRIE, 0).unwrap();
+    let mut stored = &bytes[at + FRAME_LEN..at + FRAME_LEN + f.stored_len as usize];
+    let mut frames = 0;
+    while !stored.is_empty() {
+        let len = zstd::zstd_safe::find_frame_compressed_size(stored).unwrap();
+        stored = &stored[len..];
+        frames += 1;
+    }
+    assert!(frames >= 2, "{frames} frame(s) for {} raw bytes", f.raw_len);
+    let reader = LogReader::open(&path).unwrap();
+    assert!(*reader.trie() == log.trie);
 }
 
 #[test]

@@ -377,30 +377,49 @@ impl PathTrie {
     /// slots `u32 × n` each (`id + 1`, 0 = none).
     pub fn encode(&self) -> Vec<u8> {
         let n = self.len();
-        let mut out = Vec::with_capacity(n * 21);
-        for &p in &self.parents {
-            out.extend_from_slice(&p.to_le_bytes());
-        }
-        for (i, e) in self.events.iter().enumerate() {
-            out.push(if i == 0 {
-                0xFF
-            } else {
-                ((e.ty as u8) << 3) | e.scatter as u8
-            });
-        }
+        let mut out = vec![0u8; n * 21];
+        let (parents, rest) = out.split_at_mut(n * 4);
+        let (kinds, rest) = rest.split_at_mut(n);
+        let (objects, rest) = rest.split_at_mut(n * 4);
+        let (materials, rest) = rest.split_at_mut(n * 4);
+        let (lobes, lights) = rest.split_at_mut(n * 4);
         let slot = |v: Option<u32>| v.map_or(0, |x| x + 1).to_le_bytes();
-        for e in &self.events {
-            out.extend_from_slice(&slot(e.object.map(|o| o.0)));
-        }
-        for e in &self.events {
-            out.extend_from_slice(&slot(e.material.map(|m| m.0)));
-        }
-        for e in &self.events {
-            out.extend_from_slice(&slot(e.lobe.map(|m| m.0)));
-        }
-        for e in &self.events {
-            out.extend_from_slice(&slot(e.light.map(|l| l.0)));
-        }
+        let events = &self.events;
+        // The six columns are independent: written in parallel, each in one pass.
+        rayon::scope(|s| {
+            s.spawn(|_| {
+                for (o, &p) in parents.chunks_exact_mut(4).zip(&self.parents) {
+                    o.copy_from_slice(&p.to_le_bytes());
+                }
+            });
+            s.spawn(|_| {
+                for (i, (o, e)) in kinds.iter_mut().zip(events).enumerate() {
+                    *o = if i == 0 {
+                        0xFF
+                    } else {
+                        ((e.ty as u8) << 3) | e.scatter as u8
+                    };
+                }
+            });
+            s.spawn(|_| {
+                for (o, e) in objects.chunks_exact_mut(4).zip(events) {
+                    o.copy_from_slice(&slot(e.object.map(|v| v.0)));
+                }
+            });
+            s.spawn(|_| {
+                for (o, e) in materials.chunks_exact_mut(4).zip(events) {
+                    o.copy_from_slice(&slot(e.material.map(|v| v.0)));
+                }
+            });
+            s.spawn(|_| {
+                for (o, e) in lobes.chunks_exact_mut(4).zip(events) {
+                    o.copy_from_slice(&slot(e.lobe.map(|v| v.0)));
+                }
+            });
+            for (o, e) in lights.chunks_exact_mut(4).zip(events) {
+                o.copy_from_slice(&slot(e.light.map(|v| v.0)));
+            }
+        });
         out
     }
 

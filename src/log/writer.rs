@@ -150,8 +150,22 @@ use crate::log::format::{
 };
 use crate::log::trie::{NodeId, PathTrie, TrieBuilder};
 
-/// zstd level of the trie section.
-const TRIE_ZSTD_LEVEL: i32 = 3;
+/// zstd level of the trie section: level 3 makes it only ~0.3 % smaller than level 1 and
+/// takes ~25 % longer (a 4.2 MB trie of a 128² cbox render at unbounded depth).
+const TRIE_ZSTD_LEVEL: i32 = 1;
+/// The trie section is compressed in independent zstd frames of this many raw bytes, in
+/// parallel; the section is their concatenation, one zstd stream (RFC 8878 §3.1).
+const TRIE_FRAME_BYTES: usize = 1 << 20;
+
+/// `raw` as concatenated zstd frames of [`TRIE_FRAME_BYTES`], compressed in parallel. The
+/// bytes depend only on `raw` and `level`, not on the thread count.
+fn compress_frames(raw: &[u8], level: i32) -> std::io::Result<Vec<u8>> {
+    let frames: Vec<Vec<u8>> = raw
+        .par_chunks(TRIE_FRAME_BYTES)
+        .map(|chunk| zstd::bulk::compress(chunk, level))
+        .collect::<Result<_, _>>()?;
+    Ok(frames.concat())
+}
 
 /// Distinguishes the temporary files of several writers in one process.
 static WRITER_COUNTER: AtomicU64 = AtomicU64::new(0);
@@ -997,7 +1011,7 @@ impl LogWriter {
         let ((trie_raw_len, trie_z), first_blocks) = rayon::join(
             || {
                 let raw = trie.encode();
-                (raw.len(), zstd::bulk::compress(&raw, TRIE_ZSTD_LEVEL))
+                (raw.len(), compress_frames(&raw, TRIE_ZSTD_LEVEL))
             },
             || encode(&plan[first_batch.clone()], first_batch.start),
         );
