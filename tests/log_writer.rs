@@ -1147,6 +1147,23 @@ fn submit_rejects_bad_blocks_and_keeps_going() {
     let mut b = writer.new_block();
     b.add(PixelId(0), NodeId(12345), 0, [1.0; 3]);
     assert!(usage(writer.submit(b)).contains("node id 12345"));
+    // Builder ids are not dense: one below the largest handed out but never made is refused.
+    let made: Vec<u32> = (0..40)
+        .map(|k| {
+            writer
+                .trie()
+                .path(&[Event::camera(), scatter_event(k % 7), terminator(k % 3)])
+                .0
+        })
+        .collect();
+    let ids = writer.trie().ids();
+    assert!(made.iter().all(|&id| ids.contains(id)));
+    let gap = (1..ids.bound())
+        .find(|&id| !ids.contains(id))
+        .expect("a gap");
+    let mut b = writer.new_block();
+    b.add(PixelId(0), NodeId(gap), 0, [1.0; 3]);
+    assert!(usage(writer.submit(b)).contains(&format!("node id {gap} ")));
     // A block of the other mode.
     let b = pathlog::log::block::BlockBuilder::new(LogMode::Samples, ValuePolicy::Keep);
     assert!(usage(writer.submit(b)).contains("mode"));

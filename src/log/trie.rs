@@ -32,7 +32,9 @@ impl NodeId {
     }
 }
 
-const SHARDS: usize = 16;
+/// Shards of the builder's node map; a builder id's low bits name the shard that made it.
+const SHARD_BITS: u32 = 4;
+const SHARDS: usize = 1 << SHARD_BITS;
 
 /// An event interned by one [`TrieBuilder`] ([`TrieBuilder::intern`]): a small id that
 /// stands for one distinct [`Event`] in that builder, so a renderer can look children up by
@@ -68,8 +70,6 @@ impl Default for TrieCache {
 /// [`TrieBuilder::intern`] once per distinct event and then [`TrieBuilder::child_key`]).
 pub struct TrieBuilder {
     shards: Vec<ShardLock>,
-    /// Number of nodes handed out, the root included: the next id.
-    len: AtomicU32,
     /// Read-locked for lookups, so threads calling [`TrieBuilder::child`] do not queue on it;
     /// write-locked only to add a new event.
     events: RwLock<EventTable>,
@@ -86,18 +86,61 @@ struct EventTable {
 
 /// The nodes whose (parent, event key) hash to one shard: ids are drawn from the shared
 /// counter under the shard's lock, so one lock covers a lookup and a creation.
+///
+/// A shard numbers its nodes itself: its k-th node is `k << SHARD_BITS | shard`, so making a
+/// node touches no counter shared by all threads. Builder ids are therefore not dense (a
+/// shard that made fewer nodes leaves gaps); `finish` renumbers them densely.
 #[derive(Default)]
 struct Shard {
     /// `parent << 32 | event key` → node.
     map: rustc_hash::FxHashMap<u64, u32>,
     /// (id, parent, event key) of the nodes this shard created.
     created: Vec<(u32, u32, u32)>,
+    /// Ids handed out (shard 0's first is the root's, 0).
+    count: u32,
 }
 
 /// A shard's lock on cache lines of its own: threads working on different shards do not
-/// invalidate each other's lines.
+/// invalidate each other's lines. `count` mirrors the shard's count for reading without
+/// the lock (it only grows).
 #[repr(align(128))]
-struct ShardLock(Mutex<Shard>);
+struct ShardLock {
+    lock: Mutex<Shard>,
+    count: AtomicU32,
+}
+
+/// A snapshot of a builder's shard counts: which builder ids exist
+/// ([`TrieBuilder::ids`]).
+#[derive(Debug, Clone, Copy)]
+pub struct BuilderIds {
+    counts: [u32; SHARDS],
+}
+
+impl BuilderIds {
+    /// Whether `id` was handed out by the time of the snapshot.
+    #[inline]
+    pub fn contains(&self, id: u32) -> bool {
+        (id >> SHARD_BITS) < self.counts[(id as usize) & (SHARDS - 1)]
+    }
+
+    /// One more than the largest id handed out: the size of an array indexed by builder id.
+    pub fn bound(&self) -> u32 {
+        (0..SHARDS)
+            .filter(|&s| self.counts[s] > 0)
+            .map(|s| ((self.counts[s] - 1) << SHARD_BITS | s as u32) + 1)
+            .max()
+            .unwrap_or(1)
+    }
+
+    /// Number of ids handed out, the root included.
+    pub fn len(&self) -> usize {
+        self.counts.iter().map(|&c| c as usize).sum()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
 
 impl Default for TrieBuilder {
     fn default() -> Self {
@@ -114,10 +157,19 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 impl TrieBuilder {
     pub fn new() -> TrieBuilder {
         TrieBuilder {
+            // Shard 0's first id, 0, is the root's.
             shards: (0..SHARDS)
-                .map(|_| ShardLock(Mutex::new(Default::default())))
+                .map(|s| {
+                    let count = u32::from(s == 0);
+                    ShardLock {
+                        lock: Mutex::new(Shard {
+                            count,
+                            ..Default::default()
+                        }),
+                        count: AtomicU32::new(count),
+                    }
+                })
                 .collect(),
-            len: AtomicU32::new(1),
             events: RwLock::new(EventTable::default()),
             n_events: AtomicU32::new(0),
         }
@@ -162,9 +214,14 @@ impl TrieBuilder {
     pub fn child_key(&self, parent: NodeId, key: EventKey) -> NodeId {
         let tag = u64::from(parent.0) << 32 | u64::from(key.0);
         // Fibonacci hashing's high bits pick the shard; the shard's map hashes the tag again.
-        let shard = &self.shards[(tag.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 60) as usize];
-        let mut guard = lock(&shard.0);
-        let Shard { map, created } = &mut *guard;
+        let s = (tag.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> (64 - SHARD_BITS)) as usize;
+        let shard = &self.shards[s];
+        let mut guard = lock(&shard.lock);
+        let Shard {
+            map,
+            created,
+            count,
+        } = &mut *guard;
         // One probe for both the lookup and the insertion of a new node.
         let id = *map.entry(tag).or_insert_with(|| {
             assert!(
@@ -172,8 +229,10 @@ impl TrieBuilder {
                 "event key {} was not made by this trie builder",
                 key.0
             );
-            let id = self.len.fetch_add(1, Ordering::Relaxed);
-            assert!(id != u32::MAX, "more than 2^32 trie nodes");
+            assert!(*count < 1 << (32 - SHARD_BITS), "more than 2^32 trie nodes");
+            let id = *count << SHARD_BITS | s as u32;
+            *count += 1;
+            shard.count.store(*count, Ordering::Release);
             created.push((id, parent.0, key.0));
             id
         });
@@ -203,7 +262,16 @@ impl TrieBuilder {
 
     /// Number of nodes so far, the root included.
     pub fn len(&self) -> usize {
-        self.len.load(Ordering::Relaxed) as usize
+        self.ids().len()
+    }
+
+    /// Which builder ids exist now (ids are not dense: see [`BuilderIds`]).
+    pub fn ids(&self) -> BuilderIds {
+        let mut counts = [0; SHARDS];
+        for (c, s) in counts.iter_mut().zip(&self.shards) {
+            *c = s.count.load(Ordering::Acquire);
+        }
+        BuilderIds { counts }
     }
 
     pub fn is_empty(&self) -> bool {
@@ -213,7 +281,8 @@ impl TrieBuilder {
     /// Renumbers in depth-first preorder (children by event order). Returns the finished
     /// trie and the map from builder ids to final ids.
     pub fn finish(self) -> (PathTrie, Vec<u32>) {
-        let n = self.len.into_inner() as usize;
+        // Indexed by builder id; ids never handed out keep parent `u32::MAX` and are skipped.
+        let n = self.ids().bound() as usize;
         let table = self.events.into_inner().unwrap_or_else(|e| e.into_inner());
         // Each key's rank in event order: siblings sorted by rank are sorted by event.
         let mut by_event: Vec<u32> = (0..table.events.len() as u32).collect();
@@ -225,7 +294,7 @@ impl TrieBuilder {
         // (parent, event key) per builder id; the root's entry is never read.
         let mut nodes = vec![(u32::MAX, 0u32); n];
         for shard in self.shards {
-            let shard = shard.0.into_inner().unwrap_or_else(|e| e.into_inner());
+            let shard = shard.lock.into_inner().unwrap_or_else(|e| e.into_inner());
             for (id, parent, key) in shard.created {
                 nodes[id as usize] = (parent, key);
             }
@@ -234,7 +303,9 @@ impl TrieBuilder {
         // sorted by event (siblings' events are distinct).
         let mut first = vec![0usize; n + 1];
         for &(parent, _) in &nodes[1..] {
-            first[parent as usize + 1] += 1;
+            if parent != u32::MAX {
+                first[parent as usize + 1] += 1;
+            }
         }
         for i in 0..n {
             first[i + 1] += first[i];
@@ -242,8 +313,10 @@ impl TrieBuilder {
         let mut fill = first.clone();
         let mut kids = vec![0u32; n.saturating_sub(1)];
         for (id, &(parent, _)) in nodes.iter().enumerate().skip(1) {
-            kids[fill[parent as usize]] = id as u32;
-            fill[parent as usize] += 1;
+            if parent != u32::MAX {
+                kids[fill[parent as usize]] = id as u32;
+                fill[parent as usize] += 1;
+            }
         }
         drop(fill);
         for p in 0..n {
@@ -742,6 +815,37 @@ mod tests {
         for (p, id) in ps.iter().zip(by_event) {
             assert_eq!(trie.event_string(NodeId(perm[id.index()])), *p);
         }
+    }
+
+    #[test]
+    fn builder_ids_are_unique_and_known_to_the_snapshot() {
+        let mut a = Alphabet::new();
+        let ps = paths(&mut a);
+        let t = TrieBuilder::new();
+        let before = t.ids();
+        let mut seen = std::collections::HashSet::new();
+        for p in &ps {
+            let mut n = NodeId::ROOT;
+            for e in &p.0 {
+                let c = t.child(n, *e);
+                assert!(t.ids().contains(c.0), "a fresh id is in a new snapshot");
+                seen.insert((n, *e, c));
+                n = c;
+            }
+        }
+        let ids = t.ids();
+        let distinct: std::collections::HashSet<NodeId> = seen.iter().map(|x| x.2).collect();
+        // One id per (parent, event), all different, all known; the earlier snapshot knows
+        // only the root.
+        assert_eq!(distinct.len(), seen.len());
+        assert_eq!(ids.len(), distinct.len() + 1);
+        assert!(
+            distinct
+                .iter()
+                .all(|c| ids.contains(c.0) && c.0 < ids.bound())
+        );
+        assert!(before.contains(0) && distinct.iter().all(|c| !before.contains(c.0)));
+        assert_eq!(t.len(), ids.len());
     }
 
     #[test]

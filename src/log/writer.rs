@@ -742,18 +742,18 @@ impl LogWriter {
                 }
             }
         }
-        let n_nodes = self.trie.len() as u64;
-        let max_node = cols.nodes.iter().copied().max().unwrap_or(0);
-        if u64::from(max_node) >= n_nodes {
+        let ids = self.trie.ids();
+        if !cols.nodes.iter().all(|&v| ids.contains(v)) {
             // The first pixel holding a bad id, for the message.
             let mut at = 0usize;
             for &(pixel, _, n) in &cols.pixels {
                 let range = at..at + n as usize;
                 at = range.end;
-                if let Some(&node) = cols.nodes[range].iter().find(|&&v| u64::from(v) >= n_nodes) {
+                if let Some(&node) = cols.nodes[range].iter().find(|&&v| !ids.contains(v)) {
                     return Err(LogError::usage(format!(
                         "pixel id {pixel}: node id {node} was not made by this writer's trie \
-                         ({n_nodes} nodes)"
+                         ({} nodes)",
+                        ids.len()
                     )));
                 }
             }
@@ -872,7 +872,8 @@ impl LogWriter {
             map_spill(&spill_file, spill.len).map_err(|e| e.with_path(spill_shown.clone()))?;
         let spill_bytes: &[u8] = map.as_deref().unwrap_or(&[]);
         let n_pixels = u32::try_from(self.n_pixels).unwrap_or(u32::MAX);
-        let builder_ids = self.trie.len() as u32;
+        // Node ids of the spill are builder ids, all handed out (checked by `submit`).
+        let builder_ids = self.trie.ids().bound();
         let builder = std::mem::take(&mut self.trie);
         let ((trie, perm), prepared) = rayon::join(
             || builder.finish(),
