@@ -299,8 +299,8 @@ impl TrieBuilder {
                 nodes[id as usize] = (parent, key);
             }
         }
-        // Children lists in one array (`kids[first[p]..first[p + 1]]` are `p`'s), each
-        // sorted by event (siblings' events are distinct).
+        // Children lists in one array (`kids[first[p]..first[p + 1]]` are `p`'s), each entry
+        // `rank << 32 | id`, each list sorted (siblings' events are distinct, so by event).
         let mut first = vec![0usize; n + 1];
         for &(parent, _) in &nodes[1..] {
             if parent != u32::MAX {
@@ -311,38 +311,61 @@ impl TrieBuilder {
             first[i + 1] += first[i];
         }
         let mut fill = first.clone();
-        let mut kids = vec![0u32; n.saturating_sub(1)];
-        for (id, &(parent, _)) in nodes.iter().enumerate().skip(1) {
+        let mut kids = vec![0u64; n.saturating_sub(1)];
+        for (id, &(parent, key)) in nodes.iter().enumerate().skip(1) {
             if parent != u32::MAX {
-                kids[fill[parent as usize]] = id as u32;
+                kids[fill[parent as usize]] = u64::from(rank[key as usize]) << 32 | id as u64;
                 fill[parent as usize] += 1;
             }
         }
         drop(fill);
+        drop(nodes);
         for p in 0..n {
-            kids[first[p]..first[p + 1]]
-                .sort_unstable_by_key(|&id| rank[nodes[id as usize].1 as usize]);
+            let list = &mut kids[first[p]..first[p + 1]];
+            if list.len() > 1 {
+                list.sort_unstable();
+            }
         }
         let mut perm = vec![u32::MAX; n];
         let mut parents = Vec::with_capacity(n);
         let mut events = Vec::with_capacity(n);
-        // Iterative DFS: push children in reverse so the smallest event comes out first.
-        let mut stack = vec![0u32];
-        while let Some(old) = stack.pop() {
+        let mut terminals = Vec::new();
+        // Iterative DFS over (child entry, parent's final id): children pushed in reverse so
+        // the smallest event comes out first. A child's event comes from its rank, so the DFS
+        // reads nothing per node but its children list.
+        perm[0] = 0;
+        parents.push(u32::MAX);
+        events.push(Event::camera());
+        let mut stack: Vec<(u64, u32)> = kids[first[0]..first[1]]
+            .iter()
+            .rev()
+            .map(|&k| (k, 0))
+            .collect();
+        while let Some((entry, parent)) = stack.pop() {
+            let old = entry as u32 as usize;
             let new = parents.len() as u32;
-            perm[old as usize] = new;
-            let (p, k) = nodes[old as usize];
-            if old == 0 {
-                parents.push(u32::MAX);
-                events.push(Event::camera());
-            } else {
-                parents.push(perm[p as usize]);
-                events.push(table.events[k as usize]);
+            perm[old] = new;
+            parents.push(parent);
+            let event = table.events[by_event[(entry >> 32) as usize] as usize];
+            if event.ty.is_terminator() {
+                terminals.push(new);
             }
-            let o = old as usize;
-            stack.extend(kids[first[o]..first[o + 1]].iter().rev());
+            events.push(event);
+            stack.extend(
+                kids[first[old]..first[old + 1]]
+                    .iter()
+                    .rev()
+                    .map(|&k| (k, new)),
+            );
         }
-        (PathTrie::from_columns(parents, events), perm)
+        (
+            PathTrie {
+                parents,
+                events,
+                terminals,
+            },
+            perm,
+        )
     }
 }
 
