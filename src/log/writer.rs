@@ -934,7 +934,9 @@ impl LogWriter {
             .open(&self.tmp_path)
             .map_err(|e| LogError::io(&e, 0).with_path(tmp_shown.clone()))?;
         let mut out = Out {
-            w: BufWriter::with_capacity(1 << 20, file),
+            // Small: a block (larger than this) goes from its encoded buffer to the file
+            // directly instead of through a copy; frames and padding are buffered.
+            w: BufWriter::with_capacity(1 << 16, file),
             pos: 0,
             path: &self.tmp_path,
         };
