@@ -1167,6 +1167,11 @@ fn submit_rejects_bad_blocks_and_keeps_going() {
     // A block of the other mode.
     let b = pathlog::log::block::BlockBuilder::new(LogMode::Samples, ValuePolicy::Keep);
     assert!(usage(writer.submit(b)).contains("mode"));
+    // A kept block is emptied by a failed submission too.
+    let mut kept = one_block(&writer, 15..17);
+    assert!(usage(writer.submit_and_clear(&mut kept)).contains("outside"));
+    assert!(kept.is_empty());
+    assert_eq!(kept.counts().contributions, 0);
     // A pixel in two blocks; the rejected block leaves its other pixels free.
     writer.submit(one_block(&writer, 0..4)).unwrap();
     let mut b = one_block(&writer, 4..6);
