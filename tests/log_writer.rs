@@ -1240,6 +1240,41 @@ fn finish_rejects_events_outside_the_alphabet() {
     }
 }
 
+/// A child made of a node id the trie never made (a gap among the sparse builder ids, an id
+/// beyond them) cannot be placed in the trie: finish refuses the log instead of panicking or
+/// writing a node id that means nothing.
+#[test]
+fn finish_rejects_children_of_ids_the_trie_never_made() {
+    let dir = TempDir::new("orphans");
+    let path = dir.path("x.plog");
+    for bogus in [None, Some(1u32 << 30)] {
+        let writer =
+            LogWriter::create(&path, info(2, 2), &test_alphabet(), Default::default()).unwrap();
+        let t = writer.trie();
+        let good = t.path(&[Event::camera(), Event::background()]);
+        // A gap: below the largest id handed out, but never made.
+        let parent = bogus.unwrap_or_else(|| {
+            for k in 0..20 {
+                t.path(&[Event::camera(), scatter_event(k % 7), terminator(k % 3)]);
+            }
+            let ids = t.ids();
+            (1..ids.bound())
+                .find(|&id| !ids.contains(id))
+                .expect("a gap")
+        });
+        let orphan = t.child(NodeId(parent), Event::background());
+        let mut b = writer.new_block();
+        b.add(PixelId(0), good, 0, [1.0; 3]);
+        b.add(PixelId(1), orphan, 0, [1.0; 3]);
+        writer.submit(b).unwrap();
+        let e = writer.finish().unwrap_err();
+        let msg = e.to_string();
+        assert!(matches!(e.kind, LogErrorKind::Usage(_)), "{msg}");
+        assert!(msg.contains("not reachable from the root"), "{msg}");
+        assert!(dir.names().is_empty(), "{:?}", dir.names());
+    }
+}
+
 /// Tiles overlap in pixel-id range; the format wants disjoint, increasing ranges. Each row of
 /// tiles is merged in pixel order and cut into as many row-range blocks as it had tiles.
 #[test]

@@ -207,7 +207,9 @@ impl TrieBuilder {
     }
 
     /// The child of `parent` by the event whose key is `key` (from this builder's
-    /// [`TrieBuilder::intern`]), created if new. Thread-safe.
+    /// [`TrieBuilder::intern`]), created if new. Thread-safe. `parent` must be a node this
+    /// builder made (or the root); a child of any other id is not reachable from the root, and
+    /// a [`LogWriter`](crate::log::LogWriter) refuses to finish a log that has one.
     ///
     /// # Panics
     /// If `key` was not made by this builder.
@@ -279,7 +281,9 @@ impl TrieBuilder {
     }
 
     /// Renumbers in depth-first preorder (children by event order). Returns the finished
-    /// trie and the map from builder ids to final ids.
+    /// trie and the map from builder ids to final ids: `u32::MAX` for ids never handed out
+    /// and for nodes not reachable from the root (made with a parent id this builder never
+    /// made); the trie then has fewer nodes than [`TrieBuilder::len`].
     pub fn finish(self) -> (PathTrie, Vec<u32>) {
         // Indexed by builder id; ids never handed out keep parent `u32::MAX` and are skipped.
         let n = self.ids().bound() as usize;
@@ -301,9 +305,13 @@ impl TrieBuilder {
         }
         // Children lists in one array (`kids[first[p]..first[p + 1]]` are `p`'s), each entry
         // `rank << 32 | id`, each list sorted (siblings' events are distinct, so by event).
+        // A parent that is not a node (an id this builder never made, passed to `child_key`)
+        // leaves its child unreachable: it gets no final id (see `finish`'s doc).
+        let real = |p: u32| p == 0 || nodes.get(p as usize).is_some_and(|n| n.0 != u32::MAX);
+        let attached: Vec<bool> = nodes.iter().map(|&(parent, _)| real(parent)).collect();
         let mut first = vec![0usize; n + 1];
-        for &(parent, _) in &nodes[1..] {
-            if parent != u32::MAX {
+        for (&(parent, _), &ok) in nodes[1..].iter().zip(&attached[1..]) {
+            if ok {
                 first[parent as usize + 1] += 1;
             }
         }
@@ -313,7 +321,7 @@ impl TrieBuilder {
         let mut fill = first.clone();
         let mut kids = vec![0u64; n.saturating_sub(1)];
         for (id, &(parent, key)) in nodes.iter().enumerate().skip(1) {
-            if parent != u32::MAX {
+            if attached[id] {
                 kids[fill[parent as usize]] = u64::from(rank[key as usize]) << 32 | id as u64;
                 fill[parent as usize] += 1;
             }

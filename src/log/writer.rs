@@ -874,6 +874,7 @@ impl LogWriter {
         let n_pixels = u32::try_from(self.n_pixels).unwrap_or(u32::MAX);
         // Node ids of the spill are builder ids, all handed out (checked by `submit`).
         let builder_ids = self.trie.ids().bound();
+        let builder_nodes = self.trie.len();
         let builder = std::mem::take(&mut self.trie);
         let ((trie, perm), prepared) = rayon::join(
             || builder.finish(),
@@ -896,6 +897,14 @@ impl LogWriter {
                 Ok((views, orders))
             },
         );
+        if trie.len() != builder_nodes {
+            return Err(LogError::usage(format!(
+                "{} trie node(s) are not reachable from the root: a child was made of a node \
+                 id this writer's trie never made",
+                builder_nodes - trie.len()
+            ))
+            .with_path(self.final_path.display().to_string()));
+        }
         self.check_trie(&trie)?;
         let (views, orders) = prepared.map_err(|e| e.with_path(spill_shown.clone()))?;
         let n_out_blocks: u64 = clusters.iter().map(|c| c.out_blocks()).sum();
