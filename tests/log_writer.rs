@@ -1225,18 +1225,7 @@ fn finish_rejects_events_outside_the_alphabet() {
             LogWriter::create(&path, info(2, 2), &test_alphabet(), Default::default()).unwrap();
         let good = writer.trie().path(&[Event::camera(), Event::background()]);
         let node = writer.trie().path(&[Event::camera(), bad]);
-        let mut b = writer.new_block();
-        b.add(PixelId(0), good, 0, [1.0; 3]);
-        b.add(PixelId(1), node, 0, [1.0; 3]);
-        writer.submit(b).unwrap();
-        let e = writer.finish().unwrap_err();
-        let msg = e.to_string();
-        assert!(matches!(e.kind, LogErrorKind::Usage(_)), "{msg}");
-        assert!(
-            msg.contains(why) && msg.contains("trie node") && msg.contains("C<"),
-            "{msg}"
-        );
-        assert!(dir.names().is_empty(), "{:?}", dir.names());
+        finish_refused(writer, [good, node], &dir, &[why, "trie node", "C<"]);
     }
 }
 
@@ -1263,16 +1252,28 @@ fn finish_rejects_children_of_ids_the_trie_never_made() {
                 .expect("a gap")
         });
         let orphan = t.child(NodeId(parent), Event::background());
-        let mut b = writer.new_block();
-        b.add(PixelId(0), good, 0, [1.0; 3]);
-        b.add(PixelId(1), orphan, 0, [1.0; 3]);
-        writer.submit(b).unwrap();
-        let e = writer.finish().unwrap_err();
-        let msg = e.to_string();
-        assert!(matches!(e.kind, LogErrorKind::Usage(_)), "{msg}");
-        assert!(msg.contains("not reachable from the root"), "{msg}");
-        assert!(dir.names().is_empty(), "{:?}", dir.names());
+        finish_refused(
+            writer,
+            [good, orphan],
+            &dir,
+            &["not reachable from the root"],
+        );
     }
+}
+
+/// Submits one contribution of `nodes[i]` to pixel `i`, then asserts that finish fails with
+/// a usage error whose message holds every one of `want`, leaving nothing in `dir`.
+fn finish_refused(writer: LogWriter, nodes: [NodeId; 2], dir: &TempDir, want: &[&str]) {
+    let mut b = writer.new_block();
+    for (i, node) in nodes.into_iter().enumerate() {
+        b.add(PixelId(i as u32), node, 0, [1.0; 3]);
+    }
+    writer.submit(b).unwrap();
+    let e = writer.finish().unwrap_err();
+    let msg = e.to_string();
+    assert!(matches!(e.kind, LogErrorKind::Usage(_)), "{msg}");
+    assert!(want.iter().all(|w| msg.contains(w)), "{msg}");
+    assert!(dir.names().is_empty(), "{:?}", dir.names());
 }
 
 /// Tiles overlap in pixel-id range; the format wants disjoint, increasing ranges. Each row of
