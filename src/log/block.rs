@@ -418,9 +418,10 @@ impl BlockBuilder {
             k += 1;
         }
         self.runs.truncate(k);
-        self.nodes.truncate(at.min(self.nodes.len()));
-        self.sums.truncate(at.min(self.sums.len()));
-        self.list.truncate(at.min(self.list.len()));
+        // The other mode's columns are empty: truncating them does nothing.
+        self.nodes.truncate(at);
+        self.sums.truncate(at);
+        self.list.truncate(at);
         self.garbage = 0;
     }
 

@@ -84,28 +84,27 @@ struct EventTable {
     events: Vec<Event>,
 }
 
-/// The nodes whose (parent, event key) hash to one shard: ids are drawn from the shared
-/// counter under the shard's lock, so one lock covers a lookup and a creation.
-///
-/// A shard numbers its nodes itself: its k-th node is `k << SHARD_BITS | shard`, so making a
-/// node touches no counter shared by all threads. Builder ids are therefore not dense (a
-/// shard that made fewer nodes leaves gaps); `finish` renumbers them densely.
+/// The nodes whose (parent, event key) hash to one shard; one lock covers a lookup and a
+/// creation.
 #[derive(Default)]
 struct Shard {
     /// `parent << 32 | event key` → node.
     map: rustc_hash::FxHashMap<u64, u32>,
     /// (id, parent, event key) of the nodes this shard created.
     created: Vec<(u32, u32, u32)>,
-    /// Ids handed out (shard 0's first is the root's, 0).
-    count: u32,
 }
 
 /// A shard's lock on cache lines of its own: threads working on different shards do not
-/// invalidate each other's lines. `count` mirrors the shard's count for reading without
-/// the lock (it only grows).
+/// invalidate each other's lines.
+///
+/// A shard numbers its nodes itself: its k-th node is `k << SHARD_BITS | shard`, so making a
+/// node touches no counter shared by all threads. Builder ids are therefore not dense (a
+/// shard that made fewer nodes leaves gaps); `finish` renumbers them densely.
 #[repr(align(128))]
 struct ShardLock {
     lock: Mutex<Shard>,
+    /// Ids handed out (shard 0's first is the root's, 0): written under `lock`, read
+    /// without it (it only grows).
     count: AtomicU32,
 }
 
@@ -159,15 +158,9 @@ impl TrieBuilder {
         TrieBuilder {
             // Shard 0's first id, 0, is the root's.
             shards: (0..SHARDS)
-                .map(|s| {
-                    let count = u32::from(s == 0);
-                    ShardLock {
-                        lock: Mutex::new(Shard {
-                            count,
-                            ..Default::default()
-                        }),
-                        count: AtomicU32::new(count),
-                    }
+                .map(|s| ShardLock {
+                    lock: Mutex::new(Shard::default()),
+                    count: AtomicU32::new(u32::from(s == 0)),
                 })
                 .collect(),
             events: RwLock::new(EventTable::default()),
@@ -219,11 +212,7 @@ impl TrieBuilder {
         let s = (tag.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> (64 - SHARD_BITS)) as usize;
         let shard = &self.shards[s];
         let mut guard = lock(&shard.lock);
-        let Shard {
-            map,
-            created,
-            count,
-        } = &mut *guard;
+        let Shard { map, created } = &mut *guard;
         // One probe for both the lookup and the insertion of a new node.
         let id = *map.entry(tag).or_insert_with(|| {
             assert!(
@@ -231,10 +220,11 @@ impl TrieBuilder {
                 "event key {} was not made by this trie builder",
                 key.0
             );
-            assert!(*count < 1 << (32 - SHARD_BITS), "more than 2^32 trie nodes");
-            let id = *count << SHARD_BITS | s as u32;
-            *count += 1;
-            shard.count.store(*count, Ordering::Release);
+            // Only this shard's lock holder writes its count.
+            let k = shard.count.load(Ordering::Relaxed);
+            assert!(k < 1 << (32 - SHARD_BITS), "more than 2^32 trie nodes");
+            let id = k << SHARD_BITS | s as u32;
+            shard.count.store(k + 1, Ordering::Release);
             created.push((id, parent.0, key.0));
             id
         });

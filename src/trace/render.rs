@@ -326,7 +326,8 @@ pub fn render(
                 writer: writer.as_ref(),
                 cache: ChildCache::new(),
                 set: reference,
-                block: None,
+                // One block per sink, emptied by each submission: its memory is reused.
+                block: writer.as_ref().map(|w| w.new_block()),
                 pixel: PixelId(0),
                 sample: 0,
                 beauty: [0.0; 3],
@@ -344,10 +345,6 @@ pub fn render(
             // Uncontended: only this worker thread locks its sink.
             let mut guard = sinks[thread].0.lock().unwrap_or_else(|e| e.into_inner());
             let sink = &mut *guard;
-            // One block per sink, emptied by each submission: its memory is reused.
-            if sink.block.is_none() {
-                sink.block = writer.as_ref().map(|w| w.new_block());
-            }
             let mut st = TraceStats::default();
             let mut seeds = PixelSeeds::default();
             let x1 = (x0 + TILE).min(width);

@@ -17,7 +17,8 @@ use exr::prelude::{
 use pathlog::image::{Compression, ExrOptions, Layer};
 use smallvec::SmallVec;
 
-/// A 64-bit mix (splitmix's finaliser) for the pixels of the tests and the example.
+/// A 64-bit mix (MurmurHash3's fmix64, as `benches/common`'s `hash`) for the pixels of the
+/// tests and the example.
 pub fn mix(mut x: u64) -> u64 {
     x ^= x >> 33;
     x = x.wrapping_mul(0xff51_afd7_ed55_8ccd);
