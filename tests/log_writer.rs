@@ -1147,23 +1147,8 @@ fn submit_rejects_bad_blocks_and_keeps_going() {
     let mut b = writer.new_block();
     b.add(PixelId(0), NodeId(12345), 0, [1.0; 3]);
     assert!(usage(writer.submit(b)).contains("node id 12345"));
-    // Builder ids are not dense: one below the largest handed out but never made is refused.
-    let made: Vec<u32> = (0..40)
-        .map(|k| {
-            writer
-                .trie()
-                .path(&[Event::camera(), scatter_event(k % 7), terminator(k % 3)])
-                .0
-        })
-        .collect();
-    let ids = writer.trie().ids();
-    assert!(made.iter().all(|&id| ids.contains(id)));
-    let gap = (1..ids.bound())
-        .find(|&id| !ids.contains(id))
-        .expect("a gap");
-    let mut b = writer.new_block();
-    b.add(PixelId(0), NodeId(gap), 0, [1.0; 3]);
-    assert!(usage(writer.submit(b)).contains(&format!("node id {gap} ")));
+    // (An id inside a chunk of ids handed out but never made passes `submit`: `finish`
+    // refuses it, see `finish_rejects_entries_of_ids_the_trie_never_made`.)
     // A block of the other mode.
     let b = pathlog::log::block::BlockBuilder::new(LogMode::Samples, ValuePolicy::Keep);
     assert!(usage(writer.submit(b)).contains("mode"));
@@ -1241,16 +1226,8 @@ fn finish_rejects_children_of_ids_the_trie_never_made() {
             LogWriter::create(&path, info(2, 2), &test_alphabet(), Default::default()).unwrap();
         let t = writer.trie();
         let good = t.path(&[Event::camera(), Event::background()]);
-        // A gap: below the largest id handed out, but never made.
-        let parent = bogus.unwrap_or_else(|| {
-            for k in 0..20 {
-                t.path(&[Event::camera(), scatter_event(k % 7), terminator(k % 3)]);
-            }
-            let ids = t.ids();
-            (1..ids.bound())
-                .find(|&id| !ids.contains(id))
-                .expect("a gap")
-        });
+        // A gap: inside the chunks of ids handed out, but never made.
+        let parent = bogus.unwrap_or_else(|| unmade_id(t));
         let orphan = t.child(NodeId(parent), Event::background());
         finish_refused(
             writer,
@@ -1259,6 +1236,101 @@ fn finish_rejects_children_of_ids_the_trie_never_made() {
             &["not reachable from the root"],
         );
     }
+}
+
+/// An id the trie handed out a chunk for but never made.
+fn unmade_id(t: &pathlog::log::TrieBuilder) -> u32 {
+    for k in 0..20 {
+        t.path(&[Event::camera(), scatter_event(k % 7), terminator(k % 3)]);
+    }
+    // The last id of the last chunk: a shard that made a few nodes did not fill it.
+    let id = t.ids().bound() - 1;
+    assert!(t.ids().contains(id) && t.len() < id as usize);
+    id
+}
+
+/// An entry whose node id is inside the ids handed out but was never made: finish refuses
+/// the log, naming the pixel and the id.
+#[test]
+fn finish_rejects_entries_of_ids_the_trie_never_made() {
+    let dir = TempDir::new("unmade");
+    let path = dir.path("x.plog");
+    let writer =
+        LogWriter::create(&path, info(2, 2), &test_alphabet(), Default::default()).unwrap();
+    let good = writer.trie().path(&[Event::camera(), Event::background()]);
+    let gap = unmade_id(writer.trie());
+    let why = format!("node id {gap} was not made");
+    finish_refused(writer, [good, NodeId(gap)], &dir, &[&why, "pixel (1, 0)"]);
+}
+
+/// Per-thread trie handles: pixels whose paths come from different handles (each pixel from
+/// one) give the same bytes as the shared trie; one pixel holding one path under two
+/// handles' ids is refused.
+#[test]
+fn local_trie_handles_give_the_shared_trie_s_log() {
+    let dir = TempDir::new("handles");
+    let (w, h) = (8u32, 4u32);
+    let paths: Vec<Vec<Event>> = (0..30)
+        .map(|k| {
+            vec![
+                Event::camera(),
+                scatter_event(k % 7),
+                scatter_event(k % 5),
+                terminator(k % 3),
+            ]
+        })
+        .collect();
+    let write = |name: &str, handles: usize, mode: LogMode| {
+        let path = dir.path(name);
+        let opts = WriterOptions {
+            mode,
+            ..Default::default()
+        };
+        let writer = LogWriter::create(&path, info(w, h), &test_alphabet(), opts).unwrap();
+        {
+            let mut locals: Vec<_> = (0..handles).map(|_| writer.trie().local()).collect();
+            let mut b = writer.new_block();
+            for p in 0..w * h {
+                for s in 0..3u32 {
+                    let events = &paths[((p * 7 + s * 3) % 30) as usize];
+                    let node = match locals.len() {
+                        0 => writer.trie().path(events),
+                        n => {
+                            let l = &mut locals[(p as usize / 3) % n];
+                            events.iter().fold(NodeId::ROOT, |n, e| l.child(n, *e))
+                        }
+                    };
+                    b.add(PixelId(p), node, s, [p as f32, s as f32, 0.5]);
+                }
+                b.add_samples(PixelId(p), 3);
+            }
+            writer.submit(b).unwrap();
+        }
+        writer.finish().unwrap();
+        std::fs::read(&path).unwrap()
+    };
+    for mode in [LogMode::Aggregated, LogMode::Samples] {
+        let shared = write("shared.plog", 0, mode);
+        assert_eq!(write("one.plog", 1, mode), shared, "{mode:?}");
+        assert_eq!(write("three.plog", 3, mode), shared, "{mode:?}");
+    }
+    let path = dir.path("twice.plog");
+    let writer =
+        LogWriter::create(&path, info(w, h), &test_alphabet(), Default::default()).unwrap();
+    let a = writer.trie().local().child(NodeId::ROOT, Event::camera());
+    let b = writer.trie().local().child(NodeId::ROOT, Event::camera());
+    let mut block = writer.new_block();
+    block.add(PixelId(5), a, 0, [1.0; 3]);
+    block.add(PixelId(5), b, 1, [1.0; 3]);
+    writer.submit(block).unwrap();
+    let e = writer.finish().unwrap_err();
+    let msg = e.to_string();
+    assert!(matches!(e.kind, LogErrorKind::Usage(_)), "{msg}");
+    assert!(
+        msg.contains("pixel (5, 0)") && msg.contains("two trie handles"),
+        "{msg}"
+    );
+    assert!(!path.exists());
 }
 
 /// Submits one contribution of `nodes[i]` to pixel `i`, then asserts that finish fails with

@@ -25,7 +25,7 @@ pub mod writer;
 pub use error::{LogError, LogErrorKind};
 pub use format::{BlockCodec, ColourCodec, LogHeader, LogMode, RenderInfo, ValuePolicy};
 pub use reader::{LogReader, SalvageReport, VerifyReport};
-pub use trie::{EventKey, NodeId, PathTrie, TrieBuilder, TrieCache};
+pub use trie::{EventKey, FinishedTrie, LocalTrie, NodeId, PathTrie, TrieBuilder, TrieCache};
 pub use writer::{LogSummary, LogWriter, WriterOptions};
 
 /// A pixel's id: `y * width + x`.

@@ -9,7 +9,7 @@
 //! thread count — and every subtree (every set of paths sharing a prefix) is one contiguous
 //! id range `node..subtree_end(node)`.
 
-use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::{Mutex, RwLock};
 
 use rayon::prelude::*;
@@ -32,9 +32,18 @@ impl NodeId {
     }
 }
 
-/// Shards of the builder's node map; a builder id's low bits name the shard that made it.
+/// Shards of the builder's shared node map (for [`TrieBuilder::child_key`]).
 const SHARD_BITS: u32 = 4;
 const SHARDS: usize = 1 << SHARD_BITS;
+
+/// Builder ids are handed out in chunks of this many: chunk `c` holds the ids
+/// `1 + c·CHUNK_IDS ..= (c + 1)·CHUNK_IDS` (id 0 is the root), and whoever took the chunk (a
+/// shard of the shared map, or one [`LocalTrie`]) numbers its nodes from its start, so making
+/// a node touches no counter shared by all threads.
+const CHUNK_IDS: u32 = 1 << 10;
+
+/// Chunks that fit below `u32::MAX` (reserved: "no node").
+const MAX_CHUNKS: u64 = (u32::MAX as u64 - 1) / CHUNK_IDS as u64;
 
 /// An event interned by one [`TrieBuilder`] ([`TrieBuilder::intern`]): a small id that
 /// stands for one distinct [`Event`] in that builder, so a renderer can look children up by
@@ -66,8 +75,15 @@ impl Default for TrieCache {
     }
 }
 
-/// Builds the trie concurrently: any number of threads call [`TrieBuilder::child`] (or
-/// [`TrieBuilder::intern`] once per distinct event and then [`TrieBuilder::child_key`]).
+/// Builds the trie concurrently, in either of two ways (both may be used in one builder):
+///
+/// - **Shared**: any number of threads call [`TrieBuilder::child`] (or
+///   [`TrieBuilder::intern`] once per distinct event and then [`TrieBuilder::child_key`]);
+///   one node per distinct path, behind sharded locks.
+/// - **Per thread**: each render thread takes a [`LocalTrie`] ([`TrieBuilder::local`]) and
+///   extends its paths through it, without locks or shared memory. Two handles (or a handle
+///   and the shared map) may make two nodes for one path; [`TrieBuilder::finish`] merges
+///   them into one, so the finished trie and its numbering are the same either way.
 pub struct TrieBuilder {
     shards: Vec<ShardLock>,
     /// Read-locked for lookups, so threads calling [`TrieBuilder::child`] do not queue on it;
@@ -75,6 +91,12 @@ pub struct TrieBuilder {
     events: RwLock<EventTable>,
     /// `events.len()`, readable without its lock (checks keys given to `child_key`).
     n_events: AtomicU32,
+    /// Chunks of ids handed out so far.
+    next_chunk: AtomicU32,
+    /// Nodes made by the shared map and by [`LocalTrie`]s already dropped (not the root).
+    made: AtomicU64,
+    /// The chunks of dropped [`LocalTrie`]s.
+    returned: Mutex<Vec<Chunk>>,
 }
 
 /// The distinct events seen so far; an [`EventKey`] indexes `events`.
@@ -84,60 +106,62 @@ struct EventTable {
     events: Vec<Event>,
 }
 
+/// A chunk of builder ids and the (parent, event key) of the nodes made in it so far.
+#[derive(Debug)]
+struct Chunk {
+    index: u32,
+    nodes: Vec<(u32, u32)>,
+}
+
+impl Chunk {
+    fn next_id(&self) -> u32 {
+        1 + self.index * CHUNK_IDS + self.nodes.len() as u32
+    }
+
+    fn is_full(&self) -> bool {
+        self.nodes.len() as u32 == CHUNK_IDS
+    }
+}
+
 /// The nodes whose (parent, event key) hash to one shard; one lock covers a lookup and a
 /// creation.
 #[derive(Default)]
 struct Shard {
     /// `parent << 32 | event key` → node.
     map: rustc_hash::FxHashMap<u64, u32>,
-    /// (id, parent, event key) of the nodes this shard created.
-    created: Vec<(u32, u32, u32)>,
+    /// The chunk this shard numbers its nodes from, then the full ones.
+    chunk: Option<Chunk>,
+    full: Vec<Chunk>,
 }
 
 /// A shard's lock on cache lines of its own: threads working on different shards do not
 /// invalidate each other's lines.
-///
-/// A shard numbers its nodes itself: its k-th node is `k << SHARD_BITS | shard`, so making a
-/// node touches no counter shared by all threads. Builder ids are therefore not dense (a
-/// shard that made fewer nodes leaves gaps); `finish` renumbers them densely.
 #[repr(align(128))]
 struct ShardLock {
     lock: Mutex<Shard>,
-    /// Ids handed out (shard 0's first is the root's, 0): written under `lock`, read
-    /// without it (it only grows).
-    count: AtomicU32,
 }
 
-/// A snapshot of a builder's shard counts: which builder ids exist
-/// ([`TrieBuilder::ids`]).
+/// Which builder ids had been handed out at one moment ([`TrieBuilder::ids`]): the ids of
+/// the chunks taken so far. An id inside a taken chunk may still be unmade (a chunk is
+/// filled one node at a time); [`LogWriter::finish`](crate::log::LogWriter::finish) refuses
+/// a log whose blocks hold such an id.
 #[derive(Debug, Clone, Copy)]
 pub struct BuilderIds {
-    counts: [u32; SHARDS],
+    chunks: u32,
 }
 
 impl BuilderIds {
-    /// Whether `id` was handed out by the time of the snapshot.
+    /// Whether `id` is the root or in a chunk taken by the time of the snapshot.
     #[inline]
     pub fn contains(&self, id: u32) -> bool {
-        (id >> SHARD_BITS) < self.counts[(id as usize) & (SHARDS - 1)]
+        id < self.bound()
     }
 
-    /// One more than the largest id handed out: the size of an array indexed by builder id.
+    /// One more than the largest id that can have been handed out: the size of an array
+    /// indexed by builder id.
+    #[inline]
     pub fn bound(&self) -> u32 {
-        (0..SHARDS)
-            .filter(|&s| self.counts[s] > 0)
-            .map(|s| ((self.counts[s] - 1) << SHARD_BITS | s as u32) + 1)
-            .max()
-            .unwrap_or(1)
-    }
-
-    /// Number of ids handed out, the root included.
-    pub fn len(&self) -> usize {
-        self.counts.iter().map(|&c| c as usize).sum()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
+        1 + self.chunks * CHUNK_IDS
     }
 }
 
@@ -153,18 +177,34 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// Fibonacci hashing of a (node, key) tag.
+#[inline(always)]
+fn spread(tag: u64) -> u64 {
+    tag.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
 impl TrieBuilder {
     pub fn new() -> TrieBuilder {
         TrieBuilder {
-            // Shard 0's first id, 0, is the root's.
             shards: (0..SHARDS)
-                .map(|s| ShardLock {
+                .map(|_| ShardLock {
                     lock: Mutex::new(Shard::default()),
-                    count: AtomicU32::new(u32::from(s == 0)),
                 })
                 .collect(),
             events: RwLock::new(EventTable::default()),
             n_events: AtomicU32::new(0),
+            next_chunk: AtomicU32::new(0),
+            made: AtomicU64::new(0),
+            returned: Mutex::new(Vec::new()),
+        }
+    }
+
+    fn new_chunk(&self) -> Chunk {
+        let index = self.next_chunk.fetch_add(1, Ordering::Relaxed);
+        assert!(u64::from(index) < MAX_CHUNKS, "more than 2^32 trie nodes");
+        Chunk {
+            index,
+            nodes: Vec::with_capacity(CHUNK_IDS as usize),
         }
     }
 
@@ -194,6 +234,14 @@ impl TrieBuilder {
         EventKey(key)
     }
 
+    fn check_key(&self, key: EventKey) {
+        assert!(
+            key.0 < self.n_events.load(Ordering::Acquire),
+            "event key {} was not made by this trie builder",
+            key.0
+        );
+    }
+
     /// The child of `parent` by `event`, created if new. Thread-safe.
     pub fn child(&self, parent: NodeId, event: Event) -> NodeId {
         self.child_key(parent, self.intern(event))
@@ -209,23 +257,19 @@ impl TrieBuilder {
     pub fn child_key(&self, parent: NodeId, key: EventKey) -> NodeId {
         let tag = u64::from(parent.0) << 32 | u64::from(key.0);
         // Fibonacci hashing's high bits pick the shard; the shard's map hashes the tag again.
-        let s = (tag.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> (64 - SHARD_BITS)) as usize;
-        let shard = &self.shards[s];
+        let shard = &self.shards[(spread(tag) >> (64 - SHARD_BITS)) as usize];
         let mut guard = lock(&shard.lock);
-        let Shard { map, created } = &mut *guard;
+        let Shard { map, chunk, full } = &mut *guard;
         // One probe for both the lookup and the insertion of a new node.
         let id = *map.entry(tag).or_insert_with(|| {
-            assert!(
-                key.0 < self.n_events.load(Ordering::Acquire),
-                "event key {} was not made by this trie builder",
-                key.0
-            );
-            // Only this shard's lock holder writes its count.
-            let k = shard.count.load(Ordering::Relaxed);
-            assert!(k < 1 << (32 - SHARD_BITS), "more than 2^32 trie nodes");
-            let id = k << SHARD_BITS | s as u32;
-            shard.count.store(k + 1, Ordering::Release);
-            created.push((id, parent.0, key.0));
+            self.check_key(key);
+            if chunk.as_ref().is_none_or(Chunk::is_full) {
+                full.extend(chunk.replace(self.new_chunk()));
+            }
+            let c = chunk.as_mut().expect("a chunk with room");
+            let id = c.next_id();
+            c.nodes.push((parent.0, key.0));
+            self.made.fetch_add(1, Ordering::Relaxed);
             id
         });
         NodeId(id)
@@ -252,18 +296,23 @@ impl TrieBuilder {
             .fold(NodeId::ROOT, |node, e| self.child(node, *e))
     }
 
-    /// Number of nodes so far, the root included.
-    pub fn len(&self) -> usize {
-        self.ids().len()
+    /// A per-thread handle that makes nodes without locks (see [`LocalTrie`]).
+    pub fn local(&self) -> LocalTrie<'_> {
+        LocalTrie::new(self)
     }
 
-    /// Which builder ids exist now (ids are not dense: see [`BuilderIds`]).
+    /// Number of nodes made so far, the root included: by the shared map and by the
+    /// [`LocalTrie`]s already dropped (a live handle's nodes count once it is dropped). Two
+    /// nodes made for one path count twice.
+    pub fn len(&self) -> usize {
+        1 + self.made.load(Ordering::Relaxed) as usize
+    }
+
+    /// Which builder ids can exist now (see [`BuilderIds`]).
     pub fn ids(&self) -> BuilderIds {
-        let mut counts = [0; SHARDS];
-        for (c, s) in counts.iter_mut().zip(&self.shards) {
-            *c = s.count.load(Ordering::Acquire);
+        BuilderIds {
+            chunks: self.next_chunk.load(Ordering::Acquire),
         }
-        BuilderIds { counts }
     }
 
     pub fn is_empty(&self) -> bool {
@@ -271,12 +320,21 @@ impl TrieBuilder {
     }
 
     /// Renumbers in depth-first preorder (children by event order). Returns the finished
-    /// trie and the map from builder ids to final ids: `u32::MAX` for ids never handed out
-    /// and for nodes not reachable from the root (made with a parent id this builder never
-    /// made); the trie then has fewer nodes than [`TrieBuilder::len`].
+    /// trie and the map from builder ids to final ids: `u32::MAX` for ids never made and for
+    /// nodes not reachable from the root (made with a parent id this builder never made).
+    /// Nodes made twice for one path (by two [`LocalTrie`]s) get the same final id.
     pub fn finish(self) -> (PathTrie, Vec<u32>) {
-        // Indexed by builder id; ids never handed out keep parent `u32::MAX` and are skipped.
-        let n = self.ids().bound() as usize;
+        let f = self.finish_checked();
+        (f.trie, f.perm)
+    }
+
+    /// [`TrieBuilder::finish`], also counting the nodes that are not reachable from the root.
+    ///
+    /// A [`LocalTrie`] of this builder that was leaked (`mem::forget`) never gave its nodes
+    /// back: they count as never made.
+    pub fn finish_checked(self) -> FinishedTrie {
+        let chunks = self.next_chunk.load(Ordering::Acquire);
+        let n = (1 + u64::from(chunks) * u64::from(CHUNK_IDS)) as usize;
         let table = self.events.into_inner().unwrap_or_else(|e| e.into_inner());
         // Each key's rank in event order: siblings sorted by rank are sorted by event.
         let mut by_event: Vec<u32> = (0..table.events.len() as u32).collect();
@@ -285,18 +343,30 @@ impl TrieBuilder {
         for (r, &k) in by_event.iter().enumerate() {
             rank[k as usize] = r as u32;
         }
-        // (parent, event key) per builder id; the root's entry is never read.
+        // (parent, event key) per builder id; ids never made keep parent `u32::MAX`.
         let mut nodes = vec![(u32::MAX, 0u32); n];
+        let mut made = 1usize;
+        let mut place = |c: Chunk| {
+            let start = (1 + c.index * CHUNK_IDS) as usize;
+            nodes[start..start + c.nodes.len()].copy_from_slice(&c.nodes);
+            made += c.nodes.len();
+        };
         for shard in self.shards {
             let shard = shard.lock.into_inner().unwrap_or_else(|e| e.into_inner());
-            for (id, parent, key) in shard.created {
-                nodes[id as usize] = (parent, key);
-            }
+            shard
+                .chunk
+                .into_iter()
+                .chain(shard.full)
+                .for_each(&mut place);
         }
+        let returned = self
+            .returned
+            .into_inner()
+            .unwrap_or_else(|e| e.into_inner());
+        returned.into_iter().for_each(&mut place);
         // Children lists in one array (`kids[first[p]..first[p + 1]]` are `p`'s), each entry
-        // `rank << 32 | id`, each list sorted (siblings' events are distinct, so by event).
-        // A parent that is not a node (an id this builder never made, passed to `child_key`)
-        // leaves its child unreachable: it gets no final id (see `finish`'s doc).
+        // `rank << 32 | id`, each list sorted (by event, then id). A parent that is not a node
+        // (an id this builder never made) leaves its child unreachable: it gets no final id.
         let real = |p: u32| p == 0 || nodes.get(p as usize).is_some_and(|n| n.0 != u32::MAX);
         let attached: Vec<bool> = nodes.iter().map(|&(parent, _)| real(parent)).collect();
         let mut first = vec![0usize; n + 1];
@@ -309,7 +379,7 @@ impl TrieBuilder {
             first[i + 1] += first[i];
         }
         let mut fill = first.clone();
-        let mut kids = vec![0u64; n.saturating_sub(1)];
+        let mut kids = vec![0u64; first[n]];
         for (id, &(parent, key)) in nodes.iter().enumerate().skip(1) {
             if attached[id] {
                 kids[fill[parent as usize]] = u64::from(rank[key as usize]) << 32 | id as u64;
@@ -317,6 +387,7 @@ impl TrieBuilder {
             }
         }
         drop(fill);
+        drop(attached);
         drop(nodes);
         for p in 0..n {
             let list = &mut kids[first[p]..first[p + 1]];
@@ -324,46 +395,260 @@ impl TrieBuilder {
                 list.sort_unstable();
             }
         }
+        // Depth-first over groups of builder ids that stand for one path (usually one id;
+        // more where several handles made the same path). A group's children are its
+        // members' children grouped by event; groups wait on a stack, their members on a
+        // second stack (`pending`) in the same order.
         let mut perm = vec![u32::MAX; n];
-        let mut parents = Vec::with_capacity(n);
-        let mut events = Vec::with_capacity(n);
+        let mut parents = Vec::with_capacity(made);
+        let mut events = Vec::with_capacity(made);
         let mut terminals = Vec::new();
-        // Iterative DFS over (child entry, parent's final id): children pushed in reverse so
-        // the smallest event comes out first. A child's event comes from its rank, so the DFS
-        // reads nothing per node but its children list.
+        let mut stack: Vec<(u32, u32, u32)> = Vec::new(); // (rank, parent's final id, members)
+        let mut pending: Vec<u32> = Vec::new();
+        let mut gathered: Vec<u64> = Vec::new();
+        let mut members: Vec<u32> = vec![0];
+        let mut reached = 1usize;
         perm[0] = 0;
         parents.push(u32::MAX);
         events.push(Event::camera());
-        let mut stack: Vec<(u64, u32)> = kids[first[0]..first[1]]
-            .iter()
-            .rev()
-            .map(|&k| (k, 0))
-            .collect();
-        while let Some((entry, parent)) = stack.pop() {
-            let old = entry as u32 as usize;
-            let new = parents.len() as u32;
-            perm[old] = new;
+        let mut new = 0u32;
+        loop {
+            // Push the children of `members` (final id `new`), the smallest event on top.
+            let list: &[u64] = if let [m] = members[..] {
+                &kids[first[m as usize]..first[m as usize + 1]]
+            } else {
+                gathered.clear();
+                for &m in &members {
+                    gathered.extend_from_slice(&kids[first[m as usize]..first[m as usize + 1]]);
+                }
+                gathered.sort_unstable();
+                &gathered
+            };
+            let mut j = list.len();
+            while j > 0 {
+                let r = list[j - 1] >> 32;
+                let mut i = j - 1;
+                while i > 0 && list[i - 1] >> 32 == r {
+                    i -= 1;
+                }
+                pending.extend(list[i..j].iter().map(|&k| k as u32));
+                stack.push((r as u32, new, (j - i) as u32));
+                j = i;
+            }
+            let Some((r, parent, len)) = stack.pop() else {
+                break;
+            };
+            members.clear();
+            members.extend_from_slice(&pending[pending.len() - len as usize..]);
+            pending.truncate(pending.len() - len as usize);
+            new = parents.len() as u32;
+            for &m in &members {
+                perm[m as usize] = new;
+            }
+            reached += members.len();
             parents.push(parent);
-            let event = table.events[by_event[(entry >> 32) as usize] as usize];
+            let event = table.events[by_event[r as usize] as usize];
             if event.ty.is_terminator() {
                 terminals.push(new);
             }
             events.push(event);
-            stack.extend(
-                kids[first[old]..first[old + 1]]
-                    .iter()
-                    .rev()
-                    .map(|&k| (k, new)),
-            );
         }
-        (
-            PathTrie {
+        FinishedTrie {
+            trie: PathTrie {
                 parents,
                 events,
                 terminals,
             },
             perm,
-        )
+            unreachable: made - reached,
+        }
+    }
+}
+
+/// What [`TrieBuilder::finish_checked`] returns.
+#[derive(Debug)]
+pub struct FinishedTrie {
+    pub trie: PathTrie,
+    /// Builder id → final id (`u32::MAX`: never made, or not reachable).
+    pub perm: Vec<u32>,
+    /// Nodes made whose parent chain does not reach the root.
+    pub unreachable: usize,
+}
+
+/// One thread's handle on a [`TrieBuilder`] ([`TrieBuilder::local`]): it finds and makes
+/// nodes without locks and without touching memory other threads write, so a render thread
+/// can call it at every path vertex.
+///
+/// It holds every node it made or found in one open-addressing table of (parent, event key)
+/// → node, so within one handle a path has one node id; ids come from chunks of the
+/// builder's id space taken one at a time. Another handle (or the shared
+/// [`TrieBuilder::child`]) may make its own node for the same path: `finish` merges them.
+/// Hence: **all the contributions of one pixel must use nodes of one handle** (or only the
+/// shared map's) — a pixel holding two node ids of one path is refused by
+/// [`LogWriter::finish`](crate::log::LogWriter::finish). The handle's nodes join the
+/// builder when it is dropped.
+pub struct LocalTrie<'a> {
+    builder: &'a TrieBuilder,
+    /// `parent << 32 | key` → child; `EMPTY` tags are free. A power of two in length, at
+    /// most half full.
+    slots: Vec<Slot>,
+    /// `64 - log2(slots.len())`: the hash's high bits pick a slot.
+    shift: u32,
+    len: usize,
+    chunk: Chunk,
+    full: Vec<Chunk>,
+    made: u64,
+    /// Events interned through [`LocalTrie::child`], so it takes no lock once warm.
+    keys: rustc_hash::FxHashMap<Event, EventKey>,
+}
+
+#[derive(Clone, Copy)]
+struct Slot {
+    tag: u64,
+    child: u32,
+}
+
+impl std::fmt::Debug for LocalTrie<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LocalTrie")
+            .field("nodes", &self.len)
+            .field("made", &self.made)
+            .finish()
+    }
+}
+
+impl<'a> LocalTrie<'a> {
+    const EMPTY: u64 = u64::MAX;
+    const INITIAL_SLOTS_LOG2: u32 = 12;
+
+    fn new(builder: &'a TrieBuilder) -> LocalTrie<'a> {
+        LocalTrie {
+            builder,
+            slots: vec![
+                Slot {
+                    tag: Self::EMPTY,
+                    child: 0
+                };
+                1 << Self::INITIAL_SLOTS_LOG2
+            ],
+            shift: 64 - Self::INITIAL_SLOTS_LOG2,
+            len: 0,
+            chunk: builder.new_chunk(),
+            full: Vec::new(),
+            made: 0,
+            keys: Default::default(),
+        }
+    }
+
+    /// The builder this handle makes nodes for.
+    pub fn builder(&self) -> &'a TrieBuilder {
+        self.builder
+    }
+
+    /// The key of `event` ([`TrieBuilder::intern`]), remembered by this handle.
+    pub fn intern(&mut self, event: Event) -> EventKey {
+        if let Some(&k) = self.keys.get(&event) {
+            return k;
+        }
+        let k = self.builder.intern(event);
+        self.keys.insert(event, k);
+        k
+    }
+
+    /// The child of `parent` by `event`, made if this handle has not seen it.
+    pub fn child(&mut self, parent: NodeId, event: Event) -> NodeId {
+        let key = self.intern(event);
+        self.child_key(parent, key)
+    }
+
+    /// The child of `parent` by the event whose key is `key` (from this builder's
+    /// [`TrieBuilder::intern`] or [`LocalTrie::intern`]), made if this handle has not seen
+    /// it: one hash and usually one cache line.
+    ///
+    /// # Panics
+    /// If `key` was not made by this builder.
+    #[inline]
+    pub fn child_key(&mut self, parent: NodeId, key: EventKey) -> NodeId {
+        let tag = u64::from(parent.0) << 32 | u64::from(key.0);
+        let mask = self.slots.len() - 1;
+        let mut i = (spread(tag) >> self.shift) as usize;
+        loop {
+            let s = self.slots[i & mask];
+            if s.tag == Self::EMPTY {
+                return self.make(i & mask, tag, parent, key);
+            }
+            if s.tag == tag {
+                return NodeId(s.child);
+            }
+            i += 1;
+        }
+    }
+
+    /// Makes the node (`parent`, `key`), found missing at free slot `at`.
+    #[cold]
+    #[inline(never)]
+    fn make(&mut self, mut at: usize, tag: u64, parent: NodeId, key: EventKey) -> NodeId {
+        self.builder.check_key(key);
+        if self.chunk.is_full() {
+            let next = self.builder.new_chunk();
+            self.full.push(std::mem::replace(&mut self.chunk, next));
+        }
+        let id = self.chunk.next_id();
+        self.chunk.nodes.push((parent.0, key.0));
+        self.made += 1;
+        if 2 * (self.len + 1) > self.slots.len() {
+            self.grow();
+            at = self.free_slot(tag);
+        }
+        self.slots[at] = Slot { tag, child: id };
+        self.len += 1;
+        NodeId(id)
+    }
+
+    fn free_slot(&self, tag: u64) -> usize {
+        let mask = self.slots.len() - 1;
+        let mut i = (spread(tag) >> self.shift) as usize & mask;
+        while self.slots[i].tag != Self::EMPTY {
+            i = (i + 1) & mask;
+        }
+        i
+    }
+
+    fn grow(&mut self) {
+        let old = std::mem::take(&mut self.slots);
+        self.slots = vec![
+            Slot {
+                tag: Self::EMPTY,
+                child: 0
+            };
+            old.len() * 2
+        ];
+        self.shift -= 1;
+        for s in old.into_iter().filter(|s| s.tag != Self::EMPTY) {
+            let i = self.free_slot(s.tag);
+            self.slots[i] = s;
+        }
+    }
+
+    /// Nodes this handle made.
+    pub fn made(&self) -> u64 {
+        self.made
+    }
+}
+
+impl Drop for LocalTrie<'_> {
+    fn drop(&mut self) {
+        let chunk = std::mem::replace(
+            &mut self.chunk,
+            Chunk {
+                index: 0,
+                nodes: Vec::new(),
+            },
+        );
+        let mut returned = lock(&self.builder.returned);
+        returned.extend(self.full.drain(..));
+        returned.push(chunk);
+        self.builder.made.fetch_add(self.made, Ordering::Relaxed);
     }
 }
 
@@ -859,14 +1144,105 @@ mod tests {
         // One id per (parent, event), all different, all known; the earlier snapshot knows
         // only the root.
         assert_eq!(distinct.len(), seen.len());
-        assert_eq!(ids.len(), distinct.len() + 1);
+        assert_eq!(t.len(), distinct.len() + 1);
         assert!(
             distinct
                 .iter()
                 .all(|c| ids.contains(c.0) && c.0 < ids.bound())
         );
         assert!(before.contains(0) && distinct.iter().all(|c| !before.contains(c.0)));
-        assert_eq!(t.len(), ids.len());
+    }
+
+    /// Many distinct paths: more nodes than one id chunk and than a fresh handle's table.
+    fn many_paths(a: &mut Alphabet, n: usize) -> Vec<EventString> {
+        (0..n)
+            .map(|i| {
+                let s = format!("C<RD'o{}'><RG'o{}'><L'l{}'>", i % 97, (i / 97) % 89, i % 3);
+                EventString::parse(&s, a).unwrap()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn local_handles_give_the_shared_trie() {
+        let mut a = Alphabet::new();
+        let mut ps = paths(&mut a);
+        ps.extend(many_paths(&mut a, 6000));
+        let shared = TrieBuilder::new();
+        for p in &ps {
+            shared.path(p.events());
+        }
+        let n_shared = shared.len();
+        let want = shared.finish().0;
+        // Four handles on four threads, each making an overlapping part of the paths (twice,
+        // so every lookup after the first finds its node), and the shared map making some.
+        let t = TrieBuilder::new();
+        let made: Vec<Vec<(usize, NodeId)>> = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..4)
+                .map(|k| {
+                    let (t, ps) = (&t, &ps);
+                    s.spawn(move || {
+                        let mut local = t.local();
+                        let mut out = Vec::new();
+                        for round in 0..2 {
+                            for (i, p) in ps.iter().enumerate().skip(k).step_by(2) {
+                                let node = p
+                                    .events()
+                                    .iter()
+                                    .fold(NodeId::ROOT, |n, e| local.child(n, *e));
+                                if round == 0 {
+                                    out.push((i, node));
+                                } else {
+                                    let first = out.iter().find(|x| x.0 == i).unwrap().1;
+                                    assert_eq!(node, first, "a handle gives one id per path");
+                                }
+                            }
+                        }
+                        out
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        let by_shared: Vec<(usize, NodeId)> = (0..ps.len())
+            .step_by(5)
+            .map(|i| (i, t.path(ps[i].events())))
+            .collect();
+        // Every handle made every prefix of its paths: more nodes than the distinct ones.
+        assert!(t.len() > n_shared);
+        let f = t.finish_checked();
+        assert_eq!(f.unreachable, 0);
+        assert_eq!(f.trie, want);
+        for (i, node) in made.iter().flatten().chain(&by_shared) {
+            let id = f.perm[node.index()];
+            assert_eq!(f.trie.event_string(NodeId(id)), ps[*i], "path {i}");
+        }
+    }
+
+    #[test]
+    fn a_handle_s_orphan_is_unreachable() {
+        let mut a = Alphabet::new();
+        let ps = paths(&mut a);
+        let t = TrieBuilder::new();
+        {
+            let mut local = t.local();
+            for p in &ps {
+                p.events()
+                    .iter()
+                    .fold(NodeId::ROOT, |n, e| local.child(n, *e));
+            }
+            // A parent inside the handle's chunk that was never made, and one beyond all.
+            let gap = NodeId(t.ids().bound() - 1);
+            local.child(gap, Event::background());
+            local.child(NodeId(u32::MAX - 1), Event::background());
+        }
+        let f = t.finish_checked();
+        assert_eq!(f.unreachable, 2);
+        let single = TrieBuilder::new();
+        for p in &ps {
+            single.path(p.events());
+        }
+        assert_eq!(f.trie, single.finish().0);
     }
 
     #[test]

@@ -9,9 +9,13 @@
 //!    [`writer.trie().child(parent, event)`](TrieBuilder::child), starting from
 //!    [`NodeId::ROOT`] (the first event is usually [`Event::camera`]). The trie is shared by
 //!    all threads; a node is created the first time any thread asks for it. A renderer that
-//!    looks children up very often can [`intern`](TrieBuilder::intern) each distinct event
-//!    once and use [`child_key`](TrieBuilder::child_key), which hashes and compares an 8-byte
-//!    (node, key) pair instead of the whole event.
+//!    looks children up at every vertex should give each render thread its own handle,
+//!    [`writer.trie().local()`](TrieBuilder::local) (a [`LocalTrie`]): it takes no lock and
+//!    touches no memory other threads write; [`intern`](LocalTrie::intern) each distinct
+//!    event once and use [`child_key`](LocalTrie::child_key), which hashes and compares an
+//!    8-byte (node, key) pair instead of the whole event. Two handles make separate nodes for
+//!    one path, merged by `finish`, so **one pixel's paths must all come from one handle**
+//!    (a pixel belongs to one block, built on one thread: use that thread's handle).
 //! 3. Per tile (or row range), on its own thread, fill a [`BlockBuilder`] from
 //!    [`LogWriter::new_block`]: [`BlockBuilder::add`] for every contribution (pixel, the node of
 //!    its whole event string, sample index, RGB), [`BlockBuilder::add_samples`] for the
@@ -148,7 +152,9 @@ use crate::log::format::{
     LogHeader, LogMode, MAGIC, RenderInfo, SECTION_HEADER, SECTION_INDEX, SECTION_TRIE,
     SectionFrame, VERSION, ValuePolicy, align_up,
 };
-use crate::log::trie::{NodeId, PathTrie, TrieBuilder};
+#[cfg(doc)]
+use crate::log::trie::LocalTrie;
+use crate::log::trie::{FinishedTrie, NodeId, PathTrie, TrieBuilder};
 
 /// zstd level of the trie section: level 3 makes it only ~0.3 % smaller than level 1 and
 /// takes ~25 % longer (a 4.2 MB trie of a 128² cbox render at unbounded depth).
@@ -499,6 +505,10 @@ fn merged_order(views: &[BlockView<'_>]) -> Vec<(u32, u32)> {
     order
 }
 
+/// A pixel's entry whose node has no final id, or two entries of the pixel whose different
+/// builder ids are one path (made by two trie handles): (pixel, builder id, other id).
+type BadEntry = (u32, u32, Option<u32>);
+
 /// Encodes final block number `number`: the pixels `spans` (in pixel order) of `views`,
 /// renumbered with `perm` (builder id → final id) and re-sorted.
 fn encode_out_block(
@@ -508,7 +518,7 @@ fn encode_out_block(
     opts: &WriterOptions,
     n_nodes: u32,
     number: u32,
-) -> OutBlock {
+) -> Result<OutBlock, BadEntry> {
     let colours: Vec<Cow<'_, [[f32; 3]]>> = views.iter().map(|v| v.colours_f32()).collect();
     let total: usize = spans
         .iter()
@@ -530,24 +540,48 @@ fn encode_out_block(
         let span = v.pixels[k as usize];
         pixels.push((span.pixel.0, span.samples, span.len));
         let range = span.start..span.start + span.len;
+        let unmade = |k: u32| (span.pixel.0, v.node(k as usize), None);
+        // Equal final ids in one pixel must be one builder id (see `LocalTrie`).
+        let twice = |a: u32, b: u32| {
+            let (a, b) = (v.node(a as usize), v.node(b as usize));
+            (a != b).then_some((span.pixel.0, a, Some(b)))
+        };
         if samples_mode {
             by_node_sample.clear();
-            by_node_sample.extend(
-                range.map(|k| (perm[v.node(k as usize) as usize], v.sample(k as usize), k)),
-            );
+            for k in range {
+                let node = perm[v.node(k as usize) as usize];
+                if node == u32::MAX {
+                    return Err(unmade(k));
+                }
+                by_node_sample.push((node, v.sample(k as usize), k));
+            }
             by_node_sample.sort_unstable();
-            for &(node, sample, k) in &by_node_sample {
+            for (i, &(node, sample, k)) in by_node_sample.iter().enumerate() {
+                if i > 0 && by_node_sample[i - 1].0 == node {
+                    if let Some(bad) = twice(by_node_sample[i - 1].2, k) {
+                        return Err(bad);
+                    }
+                }
                 nodes.push(node);
                 samples.push(sample);
                 rgb.push(c[k as usize]);
             }
         } else {
             by_node.clear();
-            by_node.extend(
-                range.map(|k| u64::from(perm[v.node(k as usize) as usize]) << 32 | u64::from(k)),
-            );
+            for k in range {
+                let node = perm[v.node(k as usize) as usize];
+                if node == u32::MAX {
+                    return Err(unmade(k));
+                }
+                by_node.push(u64::from(node) << 32 | u64::from(k));
+            }
             by_node.sort_unstable();
-            for &key in &by_node {
+            for (i, &key) in by_node.iter().enumerate() {
+                if i > 0 && by_node[i - 1] >> 32 == key >> 32 {
+                    if let Some(bad) = twice(by_node[i - 1] as u32, key as u32) {
+                        return Err(bad);
+                    }
+                }
                 nodes.push((key >> 32) as u32);
                 rgb.push(c[key as u32 as usize]);
             }
@@ -560,14 +594,14 @@ fn encode_out_block(
         samples: &samples,
     };
     let (bytes, sizes) = encode_columns(number, &cols, opts.mode, opts.colour, opts.codec, n_nodes);
-    OutBlock {
+    Ok(OutBlock {
         bytes,
         sizes,
         first_pixel: pixels[0].0,
         last_pixel: pixels[pixels.len() - 1].0,
         n_pixels: pixels.len() as u32,
         n_entries: total as u64,
-    }
+    })
 }
 
 /// Final blocks encoded in parallel per batch, before the batch is written in order: about
@@ -752,8 +786,8 @@ impl LogWriter {
                 if let Some(&node) = cols.nodes[range].iter().find(|&&v| !ids.contains(v)) {
                     return Err(LogError::usage(format!(
                         "pixel id {pixel}: node id {node} was not made by this writer's trie \
-                         ({} nodes)",
-                        ids.len()
+                         (ids below {} handed out)",
+                        ids.bound()
                     )));
                 }
             }
@@ -874,10 +908,9 @@ impl LogWriter {
         let n_pixels = u32::try_from(self.n_pixels).unwrap_or(u32::MAX);
         // Node ids of the spill are builder ids, all handed out (checked by `submit`).
         let builder_ids = self.trie.ids().bound();
-        let builder_nodes = self.trie.len();
         let builder = std::mem::take(&mut self.trie);
-        let ((trie, perm), prepared) = rayon::join(
-            || builder.finish(),
+        let (finished, prepared) = rayon::join(
+            || builder.finish_checked(),
             || -> Result<_, LogError> {
                 let views = spill
                     .blocks
@@ -897,11 +930,15 @@ impl LogWriter {
                 Ok((views, orders))
             },
         );
-        if trie.len() != builder_nodes {
+        let FinishedTrie {
+            trie,
+            perm,
+            unreachable,
+        } = finished;
+        if unreachable > 0 {
             return Err(LogError::usage(format!(
-                "{} trie node(s) are not reachable from the root: a child was made of a node \
-                 id this writer's trie never made",
-                builder_nodes - trie.len()
+                "{unreachable} trie node(s) are not reachable from the root: a child was made \
+                 of a node id this writer's trie never made"
             ))
             .with_path(self.final_path.display().to_string()));
         }
@@ -985,7 +1022,10 @@ impl LogWriter {
             .with_path(tmp_shown.clone()));
         }
         let opts = self.opts;
-        let encode = |batch: &[(usize, Range<usize>, u64)], first: usize| -> Vec<OutBlock> {
+        let (width, final_shown) = (self.info.width, self.final_path.display().to_string());
+        let encode = |batch: &[(usize, Range<usize>, u64)],
+                      first: usize|
+         -> Result<Vec<OutBlock>, LogError> {
             batch
                 .par_iter()
                 .enumerate()
@@ -1000,7 +1040,22 @@ impl LogWriter {
                         (first + j) as u32,
                     )
                 })
-                .collect()
+                .collect::<Vec<_>>()
+                .into_iter()
+                // The first bad entry in file order, whatever the thread count.
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|(pixel, node, other)| {
+                    let (x, y) = (pixel % width, pixel / width);
+                    let why = match other {
+                        None => format!("node id {node} was not made by this writer's trie"),
+                        Some(o) => format!(
+                            "node ids {node} and {o} are one path, made by two trie handles \
+                             (a pixel's paths must come from one LocalTrie)"
+                        ),
+                    };
+                    LogError::usage(format!("pixel ({x}, {y}) (id {pixel}): {why}"))
+                        .with_path(final_shown.clone())
+                })
         };
         let budget = self
             .batch_entries
@@ -1027,6 +1082,7 @@ impl LogWriter {
             },
             || encode(&plan[first_batch.clone()], first_batch.start),
         );
+        let first_blocks = first_blocks?;
         let trie_z = trie_z.map_err(|e| LogError::io(&e, out.pos).with_path(tmp_shown.clone()))?;
         let trie_offset = out.section(SECTION_TRIE, 1, &trie_z, trie_raw_len)?;
         drop(trie_z);
@@ -1051,7 +1107,7 @@ impl LogWriter {
         };
         write_blocks(first_blocks, &mut out)?;
         for batch in batches.iter().skip(1) {
-            let blocks = encode(&plan[batch.clone()], batch.start);
+            let blocks = encode(&plan[batch.clone()], batch.start)?;
             write_blocks(blocks, &mut out)?;
         }
         drop(views);

@@ -23,7 +23,8 @@ use rayon::prelude::*;
 use crate::event::Event;
 use crate::log::block::BlockBuilder;
 use crate::log::{
-    EventKey, LogError, LogSummary, LogWriter, NodeId, PixelId, RenderInfo, WriterOptions,
+    EventKey, LocalTrie, LogError, LogSummary, LogWriter, NodeId, PixelId, RenderInfo,
+    WriterOptions,
 };
 use crate::lpe::set::Cursor;
 use crate::lpe::{LpeSet, LpeSpec};
@@ -86,9 +87,12 @@ pub enum RenderError {
 /// The per-thread sink: trie nodes and DFA cursors per prefix, contributions into the tile's
 /// block, beauty and reference sums into the pixel's accumulators.
 struct TileSink<'a> {
-    writer: Option<&'a LogWriter>,
-    /// (parent node, event key) → child node, in front of the writer's shared trie.
-    cache: ChildCache,
+    /// This thread's handle on the writer's trie (`None` without a log).
+    trie: Option<LocalTrie<'a>>,
+    /// [`World`] key → the trie's [`EventKey`] (`u32::MAX` until interned).
+    event_keys: Vec<u32>,
+    /// The `C` child of the root (`u32::MAX` until known).
+    camera: u32,
     set: Option<&'a LpeSet>,
     block: Option<BlockBuilder>,
     pixel: PixelId,
@@ -108,105 +112,53 @@ struct Prefix {
 #[repr(align(128))]
 struct Padded<T>(T);
 
-/// Sets of a sink's trie cache (a power of two; two 16-byte entries each, so 1 MiB per
-/// thread).
-const CACHE_SETS_LOG2: u32 = 15;
-
 /// World keys below this are mapped to the trie's event keys through a table.
 const WORLD_KEYS: u64 = 1 << 16;
 
-/// A two-way set-associative cache (parent node, trie event key) → child node in front of
-/// the writer's shared trie: each hash selects a set of two entries in one cache line, the
-/// most recently inserted first; a new entry evicts the older one. Memory is fixed, and a
-/// path's shallow prefixes, looked up over and over, are not evicted by one passing deep
-/// path that happens to share their slot.
-struct ChildCache {
-    /// Sets of two (parent << 32 | event key, child); `EMPTY` tags are free. Allocated at
-    /// the first lookup.
-    sets: Vec<[(u64, u32); 2]>,
-    /// [`World`] key → the trie's [`EventKey`] (`u32::MAX` until interned).
-    event_keys: Vec<u32>,
-    /// The `C` child of the root (`u32::MAX` until known).
-    camera: u32,
-}
-
-impl ChildCache {
-    const EMPTY: u64 = u64::MAX;
-
-    fn new() -> ChildCache {
-        ChildCache {
-            sets: Vec::new(),
-            event_keys: Vec::new(),
-            camera: u32::MAX,
-        }
-    }
-
-    #[inline]
-    fn set(tag: u64) -> usize {
-        (tag.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> (64 - CACHE_SETS_LOG2)) as usize
-    }
-}
-
 impl TileSink<'_> {
-    /// The child of `parent` by `e`, whose [`World`] key is `key`: inline when the sink's
-    /// cache holds it.
+    /// The child of `parent` by `e`, whose [`World`] key is `key`: inline when the key is
+    /// interned and the node known to this thread's trie handle.
     #[inline(always)]
     fn child(&mut self, parent: NodeId, e: &Event, key: u64) -> NodeId {
-        let Some(w) = self.writer else {
+        let Some(trie) = self.trie.as_mut() else {
             return parent;
         };
-        let cache = &self.cache;
-        // A key with an event key was interned by `child_miss`, which allocated the sets.
-        if let Some(&event_key) = cache.event_keys.get(key as usize)
+        if let Some(&event_key) = self.event_keys.get(key as usize)
             && event_key != u32::MAX
         {
-            let tag = u64::from(parent.0) << 32 | u64::from(event_key);
-            let set = &cache.sets[ChildCache::set(tag)];
-            if set[0].0 == tag {
-                return NodeId(set[0].1);
-            }
-            if set[1].0 == tag {
-                return NodeId(set[1].1);
-            }
+            return trie.child_key(parent, EventKey(event_key));
         }
-        self.child_miss(w, parent, e, key)
+        self.child_new_key(parent, e, key)
     }
 
-    /// [`TileSink::child`] through the shared trie, remembered in the cache.
+    /// [`TileSink::child`] for a key not interned yet.
     #[inline(never)]
-    fn child_miss(&mut self, w: &LogWriter, parent: NodeId, e: &Event, key: u64) -> NodeId {
-        // Keys are small (shape and lobe, or light); a huge one just bypasses the cache.
+    fn child_new_key(&mut self, parent: NodeId, e: &Event, key: u64) -> NodeId {
+        let Some(trie) = self.trie.as_mut() else {
+            return parent;
+        };
+        // Keys are small (shape and lobe, or light); a huge one is interned every time.
         if key >= WORLD_KEYS {
-            return w.trie().child(parent, *e);
-        }
-        let cache = &mut self.cache;
-        if cache.sets.is_empty() {
-            cache.sets = vec![[(ChildCache::EMPTY, 0); 2]; 1 << CACHE_SETS_LOG2];
+            return trie.child(parent, *e);
         }
         let key = key as usize;
-        if key >= cache.event_keys.len() {
-            cache.event_keys.resize(key + 1, u32::MAX);
+        if key >= self.event_keys.len() {
+            self.event_keys.resize(key + 1, u32::MAX);
         }
-        if cache.event_keys[key] == u32::MAX {
-            cache.event_keys[key] = w.trie().intern(*e).0;
-        }
-        let event_key = cache.event_keys[key];
-        let tag = u64::from(parent.0) << 32 | u64::from(event_key);
-        let set = &mut cache.sets[ChildCache::set(tag)];
-        let child = w.trie().child_key(parent, EventKey(event_key));
-        *set = [(tag, child.0), set[0]];
-        child
+        let event_key = trie.intern(*e);
+        self.event_keys[key] = event_key.0;
+        trie.child_key(parent, event_key)
     }
 
     /// The `C` child of the root.
     fn camera_node(&mut self) -> NodeId {
-        let Some(w) = self.writer else {
+        let Some(trie) = self.trie.as_mut() else {
             return NodeId::ROOT;
         };
-        if self.cache.camera == u32::MAX {
-            self.cache.camera = w.trie().child(NodeId::ROOT, Event::camera()).0;
+        if self.camera == u32::MAX {
+            self.camera = trie.child(NodeId::ROOT, Event::camera()).0;
         }
-        NodeId(self.cache.camera)
+        NodeId(self.camera)
     }
 }
 
@@ -241,7 +193,7 @@ impl PathSink for TileSink<'_> {
         for (a, v) in self.beauty.iter_mut().zip(rgb.to_array()) {
             *a += f64::from(v);
         }
-        if self.writer.is_some() {
+        if self.trie.is_some() {
             let node = self.child(p.node, &terminator, key);
             if let Some(block) = self.block.as_mut() {
                 block.add(self.pixel, node, self.sample, rgb.to_array());
@@ -323,8 +275,9 @@ pub fn render(
     let sinks: Vec<Padded<Mutex<TileSink>>> = (0..pool.current_num_threads())
         .map(|_| {
             Padded(Mutex::new(TileSink {
-                writer: writer.as_ref(),
-                cache: ChildCache::new(),
+                trie: writer.as_ref().map(|w| w.trie().local()),
+                event_keys: Vec::new(),
+                camera: u32::MAX,
                 set: reference,
                 // One block per sink, emptied by each submission: its memory is reused.
                 block: writer.as_ref().map(|w| w.new_block()),
