@@ -324,8 +324,9 @@ impl TrieBuilder {
     /// nodes not reachable from the root (made with a parent id this builder never made).
     /// Nodes made twice for one path (by two [`LocalTrie`]s) get the same final id.
     pub fn finish(self) -> (PathTrie, Vec<u32>) {
-        let f = self.finish_checked();
-        (f.trie, f.perm)
+        let mut f = self.finish_checked();
+        let perm = std::mem::take(&mut f.perm);
+        (f.into_trie(), perm)
     }
 
     /// [`TrieBuilder::finish`], also counting the nodes that are not reachable from the root.
@@ -401,8 +402,12 @@ impl TrieBuilder {
         // second stack (`pending`) in the same order.
         let mut perm = vec![u32::MAX; n];
         let mut parents = Vec::with_capacity(made);
-        let mut events = Vec::with_capacity(made);
-        let mut terminals = Vec::new();
+        let mut ranks = Vec::with_capacity(made);
+        let mut terminals = 0usize;
+        let is_terminal: Vec<bool> = by_event
+            .iter()
+            .map(|&k| table.events[k as usize].ty.is_terminator())
+            .collect();
         let mut stack: Vec<(u32, u32, u32)> = Vec::new(); // (rank, parent's final id, members)
         let mut pending: Vec<u32> = Vec::new();
         let mut gathered: Vec<u64> = Vec::new();
@@ -410,7 +415,7 @@ impl TrieBuilder {
         let mut reached = 1usize;
         perm[0] = 0;
         parents.push(u32::MAX);
-        events.push(Event::camera());
+        ranks.push(u32::MAX);
         let mut new = 0u32;
         loop {
             // Push the children of `members` (final id `new`), the smallest event on top.
@@ -447,32 +452,138 @@ impl TrieBuilder {
             }
             reached += members.len();
             parents.push(parent);
-            let event = table.events[by_event[r as usize] as usize];
-            if event.ty.is_terminator() {
-                terminals.push(new);
-            }
-            events.push(event);
+            ranks.push(r);
+            terminals += usize::from(is_terminal[r as usize]);
         }
+        let events = by_event.iter().map(|&k| table.events[k as usize]).collect();
         FinishedTrie {
-            trie: PathTrie {
-                parents,
-                events,
-                terminals,
-            },
+            parents,
+            ranks,
+            events,
+            terminals,
             perm,
             unreachable: made - reached,
         }
     }
 }
 
-/// What [`TrieBuilder::finish_checked`] returns.
+/// What [`TrieBuilder::finish_checked`] returns: the finished trie in a compact form (per
+/// node its parent and the rank of its event among the distinct events), which encodes
+/// straight to the log's trie section, and the renumbering.
 #[derive(Debug)]
 pub struct FinishedTrie {
-    pub trie: PathTrie,
+    /// Per final id, its parent's (`u32::MAX` for the root): `parents[i] < i`.
+    pub parents: Vec<u32>,
+    /// Per final id, its event's index in `events` (`u32::MAX` for the root).
+    pub ranks: Vec<u32>,
+    /// The distinct events, in event order.
+    pub events: Vec<Event>,
+    /// Nodes that end a path.
+    pub terminals: usize,
     /// Builder id → final id (`u32::MAX`: never made, or not reachable).
     pub perm: Vec<u32>,
     /// Nodes made whose parent chain does not reach the root.
     pub unreachable: usize,
+}
+
+impl FinishedTrie {
+    pub fn len(&self) -> usize {
+        self.parents.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.parents.len() <= 1
+    }
+
+    /// The event of node `i` (`None` for the root).
+    pub fn event(&self, i: usize) -> Option<&Event> {
+        self.events.get(*self.ranks.get(i)? as usize)
+    }
+
+    /// The whole event string of node `n`, camera first.
+    pub fn event_string(&self, n: NodeId) -> EventString {
+        let mut out = Vec::new();
+        let mut cur = n.index();
+        while let Some(e) = self.event(cur) {
+            out.push(*e);
+            cur = self.parents[cur] as usize;
+        }
+        out.reverse();
+        EventString(out)
+    }
+
+    /// The same bytes as [`PathTrie::encode`] of [`FinishedTrie::into_trie`]: each column
+    /// in parallel, from per-event values.
+    pub fn encode(&self) -> Vec<u8> {
+        let n = self.len();
+        let mut out = vec![0u8; n * 21];
+        let (parents, rest) = out.split_at_mut(n * 4);
+        let (kinds, rest) = rest.split_at_mut(n);
+        let (slots, _) = rest.split_at_mut(n * 16);
+        // Per event: its kind byte and its four label slots.
+        let slot = |v: Option<u32>| v.map_or(0, |x| x + 1);
+        let per_event: Vec<(u8, [u32; 4])> = self
+            .events
+            .iter()
+            .map(|e| {
+                (
+                    ((e.ty as u8) << 3) | e.scatter as u8,
+                    [
+                        slot(e.object.map(|v| v.0)),
+                        slot(e.material.map(|v| v.0)),
+                        slot(e.lobe.map(|v| v.0)),
+                        slot(e.light.map(|v| v.0)),
+                    ],
+                )
+            })
+            .collect();
+        let ranks = &self.ranks;
+        const STEP: usize = 1 << 14;
+        parents
+            .par_chunks_mut(4 * STEP)
+            .zip(self.parents.par_chunks(STEP))
+            .for_each(|(o, p)| {
+                for (o, &p) in o.chunks_exact_mut(4).zip(p) {
+                    o.copy_from_slice(&p.to_le_bytes());
+                }
+            });
+        kinds
+            .par_chunks_mut(STEP)
+            .zip(ranks.par_chunks(STEP))
+            .for_each(|(o, r)| {
+                for (o, &r) in o.iter_mut().zip(r) {
+                    *o = per_event.get(r as usize).map_or(0xFF, |e| e.0);
+                }
+            });
+        // The four label columns, one after the other.
+        slots
+            .par_chunks_mut(4 * STEP)
+            .enumerate()
+            .for_each(|(c, o)| {
+                for (j, o) in o.chunks_exact_mut(4).enumerate() {
+                    let at = c * STEP + j;
+                    let (column, i) = (at / n, at % n);
+                    let v = per_event.get(ranks[i] as usize).map_or(0, |e| e.1[column]);
+                    o.copy_from_slice(&v.to_le_bytes());
+                }
+            });
+        out
+    }
+
+    /// The finished trie as a [`PathTrie`].
+    pub fn into_trie(self) -> PathTrie {
+        let events = self
+            .ranks
+            .iter()
+            .map(|&r| {
+                self.events
+                    .get(r as usize)
+                    .copied()
+                    .unwrap_or(Event::camera())
+            })
+            .collect();
+        PathTrie::from_columns(self.parents, events)
+    }
 }
 
 /// One thread's handle on a [`TrieBuilder`] ([`TrieBuilder::local`]): it finds and makes
@@ -1212,11 +1323,15 @@ mod tests {
         assert!(t.len() > n_shared);
         let f = t.finish_checked();
         assert_eq!(f.unreachable, 0);
-        assert_eq!(f.trie, want);
+        // The compact form encodes to the same bytes and names the same paths.
+        assert_eq!(f.encode(), want.encode());
         for (i, node) in made.iter().flatten().chain(&by_shared) {
-            let id = f.perm[node.index()];
-            assert_eq!(f.trie.event_string(NodeId(id)), ps[*i], "path {i}");
+            let id = NodeId(f.perm[node.index()]);
+            assert_eq!(f.event_string(id), ps[*i], "path {i}");
         }
+        assert_eq!(f.len(), want.len());
+        assert_eq!(f.terminals, want.terminal_count());
+        assert_eq!(f.into_trie(), want);
     }
 
     #[test]
@@ -1242,7 +1357,7 @@ mod tests {
         for p in &ps {
             single.path(p.events());
         }
-        assert_eq!(f.trie, single.finish().0);
+        assert_eq!(f.into_trie(), single.finish().0);
     }
 
     #[test]

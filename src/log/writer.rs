@@ -154,7 +154,7 @@ use crate::log::format::{
 };
 #[cfg(doc)]
 use crate::log::trie::LocalTrie;
-use crate::log::trie::{FinishedTrie, NodeId, PathTrie, TrieBuilder};
+use crate::log::trie::{FinishedTrie, NodeId, TrieBuilder};
 
 /// zstd level of the trie section: level 3 makes it only ~0.3 % smaller than level 1 and
 /// takes ~25 % longer (a 4.2 MB trie of a 128² cbox render at unbounded depth).
@@ -930,11 +930,9 @@ impl LogWriter {
                 Ok((views, orders))
             },
         );
-        let FinishedTrie {
-            trie,
-            perm,
-            unreachable,
-        } = finished;
+        let mut trie = finished;
+        let perm = std::mem::take(&mut trie.perm);
+        let unreachable = trie.unreachable;
         if unreachable > 0 {
             return Err(LogError::usage(format!(
                 "{unreachable} trie node(s) are not reachable from the root: a child was made \
@@ -952,7 +950,7 @@ impl LogWriter {
             contributions: c.contributions,
             samples: spill.samples,
             trie_nodes: trie.len() as u64,
-            distinct_paths: trie.terminal_count() as u64,
+            distinct_paths: trie.terminals as u64,
             blocks: n_out_blocks,
             nonfinite: c.nonfinite,
             negative: c.negative,
@@ -1161,19 +1159,27 @@ impl LogWriter {
         })
     }
 
-    fn check_trie(&self, trie: &PathTrie) -> Result<(), LogError> {
-        // The first invalid node in preorder, whatever the thread count.
-        let bad = trie
-            .events()
+    fn check_trie(&self, trie: &FinishedTrie) -> Result<(), LogError> {
+        // Each distinct event once; a bad one is named at its first node in preorder.
+        let bad: Vec<Option<String>> = trie
+            .events
+            .iter()
+            .map(|e| check_event(e, &self.alphabet).err())
+            .collect();
+        if bad.iter().all(Option::is_none) {
+            return Ok(());
+        }
+        let first = trie
+            .ranks
             .par_iter()
             .enumerate()
             .skip(1)
-            .find_map_first(|(i, e)| check_event(e, &self.alphabet).err().map(|m| (i, m)));
-        if let Some((i, msg)) = bad {
-            let node = NodeId(i as u32);
+            .find_first(|&(_, &r)| bad[r as usize].is_some());
+        if let Some((i, &r)) = first {
+            let msg = bad[r as usize].as_deref().unwrap_or_default();
             return Err(LogError::usage(format!(
                 "trie node {i} ({}): {msg}",
-                trie.event_string(node).display(&self.alphabet)
+                trie.event_string(NodeId(i as u32)).display(&self.alphabet)
             ))
             .with_path(self.final_path.display().to_string()));
         }
