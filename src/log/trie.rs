@@ -344,54 +344,66 @@ impl TrieBuilder {
         for (r, &k) in by_event.iter().enumerate() {
             rank[k as usize] = r as u32;
         }
-        // (parent, event key) per builder id; ids never made keep parent `u32::MAX`.
-        let mut nodes = vec![(u32::MAX, 0u32); n];
-        let mut made = 1usize;
-        let mut place = |c: Chunk| {
-            let start = (1 + c.index * CHUNK_IDS) as usize;
-            nodes[start..start + c.nodes.len()].copy_from_slice(&c.nodes);
-            made += c.nodes.len();
-        };
+        // Every chunk, and how many of its ids were made.
+        let mut all: Vec<Chunk> = Vec::new();
         for shard in self.shards {
             let shard = shard.lock.into_inner().unwrap_or_else(|e| e.into_inner());
-            shard
-                .chunk
-                .into_iter()
-                .chain(shard.full)
-                .for_each(&mut place);
+            all.extend(shard.chunk);
+            all.extend(shard.full);
         }
-        let returned = self
-            .returned
-            .into_inner()
-            .unwrap_or_else(|e| e.into_inner());
-        returned.into_iter().for_each(&mut place);
+        all.extend(
+            self.returned
+                .into_inner()
+                .unwrap_or_else(|e| e.into_inner()),
+        );
+        let mut filled = vec![0u32; chunks as usize];
+        for c in &all {
+            filled[c.index as usize] = c.nodes.len() as u32;
+        }
+        let made = 1 + all.iter().map(|c| c.nodes.len()).sum::<usize>();
+        // A parent that is not a node (an id this builder never made) leaves its child
+        // unreachable: it gets no final id.
+        let real = |p: u32| {
+            p == 0 || {
+                let (c, k) = ((p - 1) / CHUNK_IDS, (p - 1) % CHUNK_IDS);
+                filled.get(c as usize).is_some_and(|&f| k < f)
+            }
+        };
         // Children lists in one array (`kids[first[p]..first[p + 1]]` are `p`'s), each entry
-        // `rank << 32 | id`, each list sorted (by event, then id). A parent that is not a node
-        // (an id this builder never made) leaves its child unreachable: it gets no final id.
-        let real = |p: u32| p == 0 || nodes.get(p as usize).is_some_and(|n| n.0 != u32::MAX);
-        let attached: Vec<bool> = nodes.iter().map(|&(parent, _)| real(parent)).collect();
-        let mut first = vec![0usize; n + 1];
-        for (&(parent, _), &ok) in nodes[1..].iter().zip(&attached[1..]) {
-            if ok {
-                first[parent as usize + 1] += 1;
+        // `rank << 32 | id`, each list sorted (by event, then id): counted, then placed with
+        // `first[p + 1]` as `p`'s cursor, which ends where `p + 1`'s list starts.
+        let mut first = vec![0u32; n + 1];
+        for c in &all {
+            for &(parent, _) in &c.nodes {
+                if real(parent) {
+                    first[parent as usize + 1] += 1;
+                }
             }
         }
-        for i in 0..n {
-            first[i + 1] += first[i];
+        let mut at = 0u32;
+        for f in first.iter_mut() {
+            let count = *f;
+            *f = at;
+            at += count;
         }
-        let mut fill = first.clone();
-        let mut kids = vec![0u64; first[n]];
-        for (id, &(parent, key)) in nodes.iter().enumerate().skip(1) {
-            if attached[id] {
-                kids[fill[parent as usize]] = u64::from(rank[key as usize]) << 32 | id as u64;
-                fill[parent as usize] += 1;
+        // Now `first[p + 1]` is where `p`'s list starts; placing advances it to its end.
+        let mut kids = vec![0u64; at as usize];
+        for c in &all {
+            let start = 1 + c.index * CHUNK_IDS;
+            for (k, &(parent, key)) in c.nodes.iter().enumerate() {
+                if real(parent) {
+                    let cursor = &mut first[parent as usize + 1];
+                    kids[*cursor as usize] =
+                        u64::from(rank[key as usize]) << 32 | u64::from(start + k as u32);
+                    *cursor += 1;
+                }
             }
         }
-        drop(fill);
-        drop(attached);
-        drop(nodes);
+        drop(all);
+        let first = first;
+        let range = |p: usize| first[p] as usize..first[p + 1] as usize;
         for p in 0..n {
-            let list = &mut kids[first[p]..first[p + 1]];
+            let list = &mut kids[range(p)];
             if list.len() > 1 {
                 list.sort_unstable();
             }
@@ -420,11 +432,11 @@ impl TrieBuilder {
         loop {
             // Push the children of `members` (final id `new`), the smallest event on top.
             let list: &[u64] = if let [m] = members[..] {
-                &kids[first[m as usize]..first[m as usize + 1]]
+                &kids[range(m as usize)]
             } else {
                 gathered.clear();
                 for &m in &members {
-                    gathered.extend_from_slice(&kids[first[m as usize]..first[m as usize + 1]]);
+                    gathered.extend_from_slice(&kids[range(m as usize)]);
                 }
                 gathered.sort_unstable();
                 &gathered
