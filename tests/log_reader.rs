@@ -1051,6 +1051,8 @@ fn samples_mode_keeps_repeated_paths_within_a_sample() {
 struct Pieces {
     header: Vec<u8>,
     trie: Vec<u8>,
+    /// Whether the trie section is zstd (as the writer does for zstd blocks) or raw.
+    trie_zstd: bool,
     /// Each block's header + payload.
     blocks: Vec<Vec<u8>>,
     /// `None`: built from the block headers.
@@ -1083,13 +1085,18 @@ fn assemble(p: &Pieces) -> Vec<u8> {
         &p.header,
         p.header.len() as u64,
     );
-    // As the writer: zstd level 1, one frame per MiB of raw bytes, concatenated.
-    let tz: Vec<u8> = p
-        .trie
-        .chunks(1 << 20)
-        .flat_map(|c| zstd::bulk::compress(c, 1).unwrap())
-        .collect();
-    let trie_offset = section(&mut out, SECTION_TRIE, 1, &tz, p.trie.len() as u64);
+    // As the writer: with zstd blocks, zstd level 1, one frame per MiB of raw bytes,
+    // concatenated; with raw blocks, raw.
+    let trie_offset = if p.trie_zstd {
+        let tz: Vec<u8> = p
+            .trie
+            .chunks(1 << 20)
+            .flat_map(|c| zstd::bulk::compress(c, 1).unwrap())
+            .collect();
+        section(&mut out, SECTION_TRIE, 1, &tz, p.trie.len() as u64)
+    } else {
+        section(&mut out, SECTION_TRIE, 0, &p.trie, p.trie.len() as u64)
+    };
     let first_block_offset = out.len() as u64;
     let mut index = Vec::new();
     for b in &p.blocks {
@@ -1126,6 +1133,7 @@ fn pieces_of(r: &LogReader, bytes: &[u8]) -> Pieces {
     Pieces {
         header: r.header().encode(),
         trie: r.trie().encode(),
+        trie_zstd: matches!(r.header().codec, BlockCodec::Zstd(_)),
         blocks: r
             .blocks()
             .iter()
@@ -1154,7 +1162,16 @@ static BASE: LazyLock<(Vec<u8>, Pieces, LogHeader)> = LazyLock::new(|| {
 #[test]
 fn reassembling_a_log_reproduces_the_writers_bytes() {
     let (bytes, pieces, _) = &*BASE;
+    assert!(!pieces.trie_zstd);
     assert_eq!(&assemble(pieces), bytes);
+    // With zstd blocks the trie section is zstd too.
+    let dir = TempDir::new("reassemble-zstd");
+    let spec = Spec::small(LogMode::Aggregated, ColourCodec::F32, BlockCodec::Zstd(1));
+    let w = write_log(&spec, &dir.path("z.plog"));
+    let bytes = std::fs::read(&w.path).unwrap();
+    let pieces = pieces_of(&LogReader::open(&w.path).unwrap(), &bytes);
+    assert!(pieces.trie_zstd);
+    assert_eq!(assemble(&pieces), bytes);
 }
 
 #[test]

@@ -1010,9 +1010,15 @@ fn a_log_without_blocks() {
     assert_eq!(summary.sizes, Default::default());
 }
 
-/// More than 65,536 trie nodes: 4-byte node ids, still exact.
+/// More than 65,536 trie nodes: 4-byte node ids, still exact; the trie section raw with raw
+/// blocks, and with zstd blocks several zstd frames.
 #[test]
 fn wide_node_ids() {
+    wide_node_ids_with(BlockCodec::Raw);
+    wide_node_ids_with(BlockCodec::Zstd(1));
+}
+
+fn wide_node_ids_with(codec: BlockCodec) {
     let dir = TempDir::new("wide");
     let path = dir.path("wide.plog");
     let mut alphabet = test_alphabet();
@@ -1020,7 +1026,7 @@ fn wide_node_ids() {
         alphabet.objects.intern(&format!("o{i}"));
     }
     let opts = WriterOptions {
-        codec: BlockCodec::Raw,
+        codec,
         ..Default::default()
     };
     let writer = LogWriter::create(&path, info(4, 4), &alphabet, opts).unwrap();
@@ -1057,20 +1063,24 @@ fn wide_node_ids() {
         }
     }
     assert_eq!(n, (0..90_000).filter(|k| k % 977 == 0).count());
-    // Its trie (> 1 MiB raw) is stored as several concatenated zstd frames, which the reader
-    // decodes as one stream.
+    // Its trie (> 1 MiB raw) is stored raw, or as several concatenated zstd frames, which the
+    // reader decodes as one stream.
     let bytes = std::fs::read(&path).unwrap();
     let footer = Footer::from_bytes(&bytes[bytes.len() - FOOTER_LEN..], 0).unwrap();
     let at = footer.trie_offset as usize;
     let f = SectionFrame::from_bytes(&bytes[at..], SECTION_TRIE, 0).unwrap();
     let mut stored = &bytes[at + FRAME_LEN..at + FRAME_LEN + f.stored_len as usize];
-    let mut frames = 0;
-    while !stored.is_empty() {
-        let len = zstd::zstd_safe::find_frame_compressed_size(stored).unwrap();
-        stored = &stored[len..];
-        frames += 1;
+    if codec == BlockCodec::Raw {
+        assert_eq!((f.codec, f.stored_len), (0, f.raw_len));
+    } else {
+        let mut frames = 0;
+        while !stored.is_empty() {
+            let len = zstd::zstd_safe::find_frame_compressed_size(stored).unwrap();
+            stored = &stored[len..];
+            frames += 1;
+        }
+        assert!(frames >= 2, "{frames} frame(s) for {} raw bytes", f.raw_len);
     }
-    assert!(frames >= 2, "{frames} frame(s) for {} raw bytes", f.raw_len);
     let reader = LogReader::open(&path).unwrap();
     assert!(*reader.trie() == log.trie);
 }

@@ -67,7 +67,7 @@ pub struct RenderArgs {
     /// How the log stores colours.
     #[arg(long, value_enum, default_value = "f32")]
     pub codec: ColourArg,
-    /// zstd level for the log's blocks (default: raw blocks, read in place).
+    /// zstd level for the log's blocks and trie (default: raw, read in place).
     #[arg(long, value_name = "LEVEL")]
     pub zstd: Option<i32>,
     /// Leave non-finite and negative contributions out of the log (they are counted).

@@ -35,11 +35,11 @@
 //!   so the folder needs room for both until `finish` removes it); the writer keeps only a
 //!   few numbers per block (and one bit per pixel, to reject a pixel submitted twice).
 //!   `finish` reads the spill back through a memory map and encodes the output blocks in
-//!   parallel on the current rayon pool, in batches of about 2^20 entries per worker thread
-//!   ([`LogWriter::set_finish_batch`]) written in order before the next batch; the trie is
-//!   renumbered while the spill is decoded, and compressed while the first batch is
-//!   encoded. Memory beyond the map: the batch, plus a few bytes per pixel (its place in
-//!   the merged order) and the trie's arrays.
+//!   parallel on the current rayon pool, writing each one as soon as it and those before it
+//!   are encoded; blocks encoded ahead of the one being written hold at most about 2^20
+//!   entries per worker thread ([`LogWriter::set_finish_batch`]). The trie is renumbered
+//!   while the spill is decoded. Memory beyond the map: those blocks, plus a few bytes per
+//!   pixel (its place in the merged order) and the trie's arrays.
 //! - **Disjoint block ranges.** The format stores blocks in increasing, non-overlapping pixel
 //!   ranges. Row-range blocks are written as they were submitted; tiles, whose pixel-id ranges
 //!   interleave, are merged per row of tiles in pixel order and cut into as many row-range
@@ -131,13 +131,13 @@
 
 use std::borrow::Cow;
 use std::cmp::Reverse;
-use std::collections::BinaryHeap;
+use std::collections::{BTreeMap, BinaryHeap};
 use std::fs::{self, File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
-use std::sync::{Mutex, MutexGuard, OnceLock};
+use std::sync::{Condvar, Mutex, MutexGuard, OnceLock};
 
 use rayon::prelude::*;
 
@@ -289,8 +289,8 @@ pub struct LogWriter {
     spill: Mutex<Spill>,
     /// Set once the final file is in place: dropping then removes nothing.
     finished: bool,
-    /// Entries encoded per parallel batch at finish (`None`: [`BATCH_ENTRIES_PER_THREAD`]
-    /// per worker thread).
+    /// Entries of the blocks encoded and not yet written at finish (`None`:
+    /// [`BATCH_ENTRIES_PER_THREAD`] per worker thread).
     batch_entries: Option<u64>,
 }
 
@@ -604,8 +604,52 @@ fn encode_out_block(
     })
 }
 
-/// Final blocks encoded in parallel per batch, before the batch is written in order: about
-/// this many entries per worker thread, so memory stays bounded whatever the log's size.
+/// The finish's block writing, shared by its workers (see `write_final`).
+struct Stream<'p> {
+    out: Out<'p>,
+    /// The next block number to encode, and to write.
+    next_take: usize,
+    next_write: usize,
+    /// Entries of the blocks taken and not yet written.
+    in_flight: u64,
+    /// Encoded blocks waiting for their turn (with their entry counts).
+    done: BTreeMap<usize, (Result<OutBlock, LogError>, u64)>,
+    index: Vec<BlockIndexEntry>,
+    sizes: SegmentSizes,
+    /// The first error in file order; workers stop taking blocks.
+    failed: Option<LogError>,
+}
+
+impl Stream<'_> {
+    /// Writes the finished blocks that are next in order.
+    fn write_ready(&mut self) {
+        while self.failed.is_none()
+            && let Some((block, entries)) = self.done.remove(&self.next_write)
+        {
+            self.next_write += 1;
+            self.in_flight -= entries;
+            let written = block.and_then(|b| {
+                add_sizes(&mut self.sizes, &b.sizes);
+                self.index.push(BlockIndexEntry {
+                    offset: self.out.pos,
+                    len: b.bytes.len() as u64,
+                    first_pixel: b.first_pixel,
+                    last_pixel: b.last_pixel,
+                    n_pixels: b.n_pixels,
+                    n_entries: b.n_entries,
+                });
+                self.out.write(&b.bytes)?;
+                self.out.pad()
+            });
+            if let Err(e) = written {
+                self.failed = Some(e);
+            }
+        }
+    }
+}
+
+/// Final blocks encoded but not yet written hold at most about this many entries per worker
+/// thread, so memory stays bounded whatever the log's size.
 const BATCH_ENTRIES_PER_THREAD: u64 = 1 << 20;
 
 impl LogWriter {
@@ -871,10 +915,11 @@ impl LogWriter {
         Ok(summary)
     }
 
-    /// Sets how many entries [`finish`](LogWriter::finish) encodes at a time, in parallel on
-    /// the current rayon pool, before writing them in order: the bound on its memory beyond
-    /// the memory-mapped spill file. The default is 2^20 per worker thread (~16–40 MB); the
-    /// file is the same whatever the setting and the thread count.
+    /// Sets how many entries the blocks [`finish`](LogWriter::finish) has encoded (in
+    /// parallel on the current rayon pool) but not yet written (in order) may hold: the bound
+    /// on its memory beyond the memory-mapped spill file (the block being written next is
+    /// always encoded, whatever its size). The default is 2^20 per worker thread (~16–40 MB);
+    /// the file is the same whatever the setting and the thread count.
     pub fn set_finish_batch(&mut self, entries: u64) {
         self.batch_entries = Some(entries.max(1));
     }
@@ -1021,92 +1066,106 @@ impl LogWriter {
         }
         let opts = self.opts;
         let (width, final_shown) = (self.info.width, self.final_path.display().to_string());
-        let encode = |batch: &[(usize, Range<usize>, u64)],
-                      first: usize|
-         -> Result<Vec<OutBlock>, LogError> {
-            batch
-                .par_iter()
-                .enumerate()
-                .map(|(j, (ci, range, _))| {
-                    let c = &clusters[*ci];
-                    encode_out_block(
-                        &views[c.blocks.clone()],
-                        &orders[*ci][range.clone()],
-                        &perm,
-                        &opts,
-                        n_nodes,
-                        (first + j) as u32,
-                    )
-                })
-                .collect::<Vec<_>>()
-                .into_iter()
-                // The first bad entry in file order, whatever the thread count.
-                .collect::<Result<Vec<_>, _>>()
-                .map_err(|(pixel, node, other)| {
-                    let (x, y) = (pixel % width, pixel / width);
-                    let why = match other {
-                        None => format!("node id {node} was not made by this writer's trie"),
-                        Some(o) => format!(
-                            "node ids {node} and {o} are one path, made by two trie handles \
-                             (a pixel's paths must come from one LocalTrie)"
-                        ),
-                    };
-                    LogError::usage(format!("pixel ({x}, {y}) (id {pixel}): {why}"))
-                        .with_path(final_shown.clone())
-                })
+        let bad_entry = |(pixel, node, other): BadEntry| {
+            let (x, y) = (pixel % width, pixel / width);
+            let why = match other {
+                None => format!("node id {node} was not made by this writer's trie"),
+                Some(o) => format!(
+                    "node ids {node} and {o} are one path, made by two trie handles \
+                     (a pixel's paths must come from one LocalTrie)"
+                ),
+            };
+            LogError::usage(format!("pixel ({x}, {y}) (id {pixel}): {why}"))
+                .with_path(final_shown.clone())
         };
         let budget = self
             .batch_entries
             .unwrap_or(BATCH_ENTRIES_PER_THREAD * rayon::current_num_threads().max(1) as u64);
-        let mut batches = Vec::new();
-        let mut s = 0;
-        while s < plan.len() {
-            let mut e = s;
-            let mut entries = 0;
-            while e < plan.len() && (e == s || entries + plan[e].2 <= budget) {
-                entries += plan[e].2;
-                e += 1;
-            }
-            batches.push(s..e);
-            s = e;
-        }
 
-        // The trie section is compressed while the first batch of blocks is encoded.
-        let first_batch = batches.first().cloned().unwrap_or(0..0);
-        let ((trie_raw_len, trie_z), first_blocks) = rayon::join(
-            || {
-                let raw = trie.encode();
-                (raw.len(), compress_frames(&raw, TRIE_ZSTD_LEVEL))
-            },
-            || encode(&plan[first_batch.clone()], first_batch.start),
-        );
-        let first_blocks = first_blocks?;
-        let trie_z = trie_z.map_err(|e| LogError::io(&e, out.pos).with_path(tmp_shown.clone()))?;
-        let trie_offset = out.section(SECTION_TRIE, 1, &trie_z, trie_raw_len)?;
-        drop(trie_z);
-
-        let mut index = Vec::with_capacity(n_out_blocks as usize);
-        let mut sizes = SegmentSizes::default();
-        let mut write_blocks = |blocks: Vec<OutBlock>, out: &mut Out<'_>| -> Result<(), LogError> {
-            for b in blocks {
-                add_sizes(&mut sizes, &b.sizes);
-                index.push(BlockIndexEntry {
-                    offset: out.pos,
-                    len: b.bytes.len() as u64,
-                    first_pixel: b.first_pixel,
-                    last_pixel: b.last_pixel,
-                    n_pixels: b.n_pixels,
-                    n_entries: b.n_entries,
-                });
-                out.write(&b.bytes)?;
-                out.pad()?;
-            }
-            Ok(())
+        // The trie section: compressed (in parallel frames) when the blocks are, else raw,
+        // as the blocks.
+        let raw = trie.encode();
+        let trie_offset = if let BlockCodec::Zstd(_) = opts.codec {
+            let z = compress_frames(&raw, TRIE_ZSTD_LEVEL)
+                .map_err(|e| LogError::io(&e, out.pos).with_path(tmp_shown.clone()))?;
+            out.section(SECTION_TRIE, 1, &z, raw.len())?
+        } else {
+            out.section(SECTION_TRIE, 0, &raw, raw.len())?
         };
-        write_blocks(first_blocks, &mut out)?;
-        for batch in batches.iter().skip(1) {
-            let blocks = encode(&plan[batch.clone()], batch.start)?;
-            write_blocks(blocks, &mut out)?;
+        drop(raw);
+
+        // The blocks, encoded in parallel and written in order as soon as each one and all
+        // before it are done: workers take block numbers in order, and whoever finishes the
+        // next one to write writes it and any finished after it. A worker waits before
+        // taking a block while the blocks taken but not written hold more than `budget`
+        // entries (unless it is the next to write), so memory stays bounded.
+        let stream = Mutex::new(Stream {
+            out,
+            next_take: 0,
+            next_write: 0,
+            in_flight: 0,
+            done: BTreeMap::new(),
+            index: Vec::with_capacity(n_out_blocks as usize),
+            sizes: SegmentSizes::default(),
+            failed: None,
+        });
+        let turn = Condvar::new();
+        // (`encode_out_block` uses no rayon: a worker waiting on `turn` holds up no block.)
+        let worker = || {
+            loop {
+                let (j, (ci, range, entries)) = {
+                    let mut st = lock(&stream);
+                    loop {
+                        if st.failed.is_some() || st.next_take >= plan.len() {
+                            return;
+                        }
+                        let j = st.next_take;
+                        if j == st.next_write || st.in_flight + plan[j].2 <= budget {
+                            break;
+                        }
+                        st = turn.wait(st).unwrap_or_else(|e| e.into_inner());
+                    }
+                    let j = st.next_take;
+                    st.next_take += 1;
+                    st.in_flight += plan[j].2;
+                    (j, plan[j].clone())
+                };
+                let c = &clusters[ci];
+                let block = encode_out_block(
+                    &views[c.blocks.clone()],
+                    &orders[ci][range],
+                    &perm,
+                    &opts,
+                    n_nodes,
+                    j as u32,
+                )
+                .map_err(&bad_entry);
+                let mut st = lock(&stream);
+                st.done.insert(j, (block, entries));
+                let next = st.next_write;
+                if let Some(first) = st.done.first_key_value()
+                    && *first.0 == next
+                {
+                    st.write_ready();
+                    turn.notify_all();
+                }
+            }
+        };
+        rayon::scope(|s| {
+            for _ in 1..rayon::current_num_threads().max(1) {
+                s.spawn(|_| worker());
+            }
+            worker();
+        });
+        let Stream {
+            mut out,
+            index,
+            sizes,
+            failed,
+            ..
+        } = stream.into_inner().unwrap_or_else(|e| e.into_inner());
+        if let Some(e) = failed {
+            return Err(e);
         }
         drop(views);
         drop(map);
