@@ -402,71 +402,81 @@ impl TrieBuilder {
         drop(all);
         let first = first;
         let range = |p: usize| first[p] as usize..first[p + 1] as usize;
-        for p in 0..n {
-            let list = &mut kids[range(p)];
-            if list.len() > 1 {
-                list.sort_unstable();
+        // Each list sorted (by event, then id), in parallel over runs of parents.
+        {
+            let mut slices: Vec<(usize, &mut [u64])> = Vec::new();
+            let mut rest: &mut [u64] = &mut kids;
+            for p0 in (0..n).step_by(SORT_PARENTS) {
+                let p1 = (p0 + SORT_PARENTS).min(n);
+                let (head, tail) = rest.split_at_mut((first[p1] - first[p0]) as usize);
+                slices.push((p0, head));
+                rest = tail;
             }
+            slices.into_par_iter().for_each(|(p0, slice)| {
+                let base = first[p0] as usize;
+                for p in p0..(p0 + SORT_PARENTS).min(n) {
+                    let r = range(p);
+                    let list = &mut slice[r.start - base..r.end - base];
+                    if list.len() > 1 {
+                        list.sort_unstable();
+                    }
+                }
+            });
         }
-        // Depth-first over groups of builder ids that stand for one path (usually one id;
-        // more where several handles made the same path). A group's children are its
-        // members' children grouped by event; groups wait on a stack, their members on a
-        // second stack (`pending`) in the same order.
-        let mut perm = vec![u32::MAX; n];
-        let mut parents = Vec::with_capacity(made);
-        let mut ranks = Vec::with_capacity(made);
-        let mut terminals = 0usize;
         let is_terminal: Vec<bool> = by_event
             .iter()
             .map(|&k| table.events[k as usize].ty.is_terminator())
             .collect();
-        let mut stack: Vec<(u32, u32, u32)> = Vec::new(); // (rank, parent's final id, members)
-        let mut pending: Vec<u32> = Vec::new();
-        let mut gathered: Vec<u64> = Vec::new();
-        let mut members: Vec<u32> = vec![0];
-        let mut reached = 1usize;
-        perm[0] = 0;
-        parents.push(u32::MAX);
-        ranks.push(u32::MAX);
-        let mut new = 0u32;
-        loop {
-            // Push the children of `members` (final id `new`), the smallest event on top.
-            let list: &[u64] = if let [m] = members[..] {
-                &kids[range(m as usize)]
-            } else {
-                gathered.clear();
-                for &m in &members {
-                    gathered.extend_from_slice(&kids[range(m as usize)]);
+        let walk = Walk {
+            kids: &kids,
+            first: &first,
+            is_terminal: &is_terminal,
+        };
+        // Depth-first over groups of builder ids that stand for one path (usually one id;
+        // more where several handles made the same path). The top levels are walked here;
+        // each group at depth `SPLIT_DEPTH` is a subtree walked on its own, in parallel, and
+        // numbered after the fact from the sizes of the subtrees before it.
+        let top = walk.top(SPLIT_DEPTH);
+        let subs: Vec<Subtree> = top
+            .tasks
+            .par_iter()
+            .map(|&(members, rank)| walk.subtree(&top.members[members.0..members.1], rank))
+            .collect();
+        let mut perm = vec![u32::MAX; n];
+        let mut parents = Vec::with_capacity(made);
+        let mut ranks = Vec::with_capacity(made);
+        let mut terminals = 0usize;
+        let mut reached = 0usize;
+        let mut final_of = vec![u32::MAX; top.entries.len()];
+        for (e, entry) in top.entries.iter().enumerate() {
+            let new = parents.len() as u32;
+            final_of[e] = new;
+            let parent = entry.parent.map_or(u32::MAX, |p| final_of[p as usize]);
+            match entry.task {
+                None => {
+                    let (r, (m0, m1)) = (entry.rank, entry.members);
+                    for &m in &top.members[m0..m1] {
+                        perm[m as usize] = new;
+                    }
+                    reached += m1 - m0;
+                    parents.push(parent);
+                    ranks.push(r);
+                    terminals += usize::from(is_terminal.get(r as usize) == Some(&true));
                 }
-                gathered.sort_unstable();
-                &gathered
-            };
-            let mut j = list.len();
-            while j > 0 {
-                let r = list[j - 1] >> 32;
-                let mut i = j - 1;
-                while i > 0 && list[i - 1] >> 32 == r {
-                    i -= 1;
+                Some(t) => {
+                    let sub = &subs[t as usize];
+                    parents.push(parent);
+                    parents.extend(sub.parents[1..].iter().map(|&p| new + p));
+                    ranks.extend_from_slice(&sub.ranks);
+                    for &(m, local) in &sub.perm {
+                        perm[m as usize] = new + local;
+                    }
+                    reached += sub.perm.len();
+                    terminals += sub.terminals;
                 }
-                pending.extend(list[i..j].iter().map(|&k| k as u32));
-                stack.push((r as u32, new, (j - i) as u32));
-                j = i;
             }
-            let Some((r, parent, len)) = stack.pop() else {
-                break;
-            };
-            members.clear();
-            members.extend_from_slice(&pending[pending.len() - len as usize..]);
-            pending.truncate(pending.len() - len as usize);
-            new = parents.len() as u32;
-            for &m in &members {
-                perm[m as usize] = new;
-            }
-            reached += members.len();
-            parents.push(parent);
-            ranks.push(r);
-            terminals += usize::from(is_terminal[r as usize]);
         }
+        drop(subs);
         let events = by_event.iter().map(|&k| table.events[k as usize]).collect();
         FinishedTrie {
             parents,
@@ -496,6 +506,160 @@ pub struct FinishedTrie {
     pub perm: Vec<u32>,
     /// Nodes made whose parent chain does not reach the root.
     pub unreachable: usize,
+}
+
+/// Parents per parallel sorting task of the finish.
+const SORT_PARENTS: usize = 1 << 12;
+
+/// Depth (root 0, camera 1) of the groups whose subtrees the finish walks in parallel.
+const SPLIT_DEPTH: u32 = 3;
+
+/// The finish's children lists: `kids[first[p]..first[p + 1]]` are builder id `p`'s, each
+/// `rank << 32 | id`, sorted.
+struct Walk<'a> {
+    kids: &'a [u64],
+    first: &'a [u32],
+    is_terminal: &'a [bool],
+}
+
+/// The top levels of the preorder: entries (nodes, or whole subtrees to walk apart).
+struct Top {
+    entries: Vec<TopEntry>,
+    /// Builder ids of the entries' and tasks' groups.
+    members: Vec<u32>,
+    /// Per subtree task: its group's range in `members`, and its rank.
+    tasks: Vec<((usize, usize), u32)>,
+}
+
+struct TopEntry {
+    /// The parent's entry (`None` for the root).
+    parent: Option<u32>,
+    rank: u32,
+    members: (usize, usize),
+    /// A subtree task instead of one node.
+    task: Option<u32>,
+}
+
+/// A subtree walked on its own: local ids in preorder from 0 (its root, whose parent entry
+/// is a placeholder), parents local.
+#[derive(Default)]
+struct Subtree {
+    parents: Vec<u32>,
+    ranks: Vec<u32>,
+    /// (builder id, local id).
+    perm: Vec<(u32, u32)>,
+    terminals: usize,
+}
+
+impl Walk<'_> {
+    fn list(&self, p: u32) -> &[u64] {
+        &self.kids[self.first[p as usize] as usize..self.first[p as usize + 1] as usize]
+    }
+
+    /// Pushes the children groups of the group `members` on `stack` (the smallest event on
+    /// top) and their members on `pending`; `tag` goes with each.
+    fn push_children<T: Copy>(
+        &self,
+        members: &[u32],
+        tag: T,
+        gathered: &mut Vec<u64>,
+        stack: &mut Vec<(u32, T, u32)>,
+        pending: &mut Vec<u32>,
+    ) {
+        let list: &[u64] = if let [m] = members {
+            self.list(*m)
+        } else {
+            gathered.clear();
+            for &m in members {
+                gathered.extend_from_slice(self.list(m));
+            }
+            gathered.sort_unstable();
+            gathered
+        };
+        let mut j = list.len();
+        while j > 0 {
+            let r = list[j - 1] >> 32;
+            let mut i = j - 1;
+            while i > 0 && list[i - 1] >> 32 == r {
+                i -= 1;
+            }
+            pending.extend(list[i..j].iter().map(|&k| k as u32));
+            stack.push((r as u32, tag, (j - i) as u32));
+            j = i;
+        }
+    }
+
+    /// The preorder down to depth `split`, whose groups become subtree tasks.
+    fn top(&self, split: u32) -> Top {
+        let mut top = Top {
+            entries: Vec::new(),
+            members: Vec::new(),
+            tasks: Vec::new(),
+        };
+        // (rank, (parent entry, depth), members)
+        let mut stack: Vec<(u32, (u32, u32), u32)> = Vec::new();
+        let mut pending = Vec::new();
+        let mut gathered = Vec::new();
+        top.entries.push(TopEntry {
+            parent: None,
+            rank: u32::MAX,
+            members: (0, 1),
+            task: None,
+        });
+        top.members.push(0);
+        self.push_children(&[0], (0, 1), &mut gathered, &mut stack, &mut pending);
+        while let Some((rank, (parent, depth), len)) = stack.pop() {
+            let at = pending.len() - len as usize;
+            let m0 = top.members.len();
+            top.members.extend_from_slice(&pending[at..]);
+            pending.truncate(at);
+            let members = (m0, top.members.len());
+            let e = top.entries.len() as u32;
+            let task = (depth >= split).then(|| {
+                top.tasks.push((members, rank));
+                top.tasks.len() as u32 - 1
+            });
+            top.entries.push(TopEntry {
+                parent: Some(parent),
+                rank,
+                members,
+                task,
+            });
+            if task.is_none() {
+                let group = top.members[m0..].to_vec();
+                self.push_children(
+                    &group,
+                    (e, depth + 1),
+                    &mut gathered,
+                    &mut stack,
+                    &mut pending,
+                );
+            }
+        }
+        top
+    }
+
+    /// The subtree of the group `root` (event rank `rank`), numbered from 0.
+    fn subtree(&self, root: &[u32], rank: u32) -> Subtree {
+        let mut sub = Subtree::default();
+        let mut stack: Vec<(u32, u32, u32)> = vec![(rank, u32::MAX, root.len() as u32)];
+        let mut pending: Vec<u32> = root.to_vec();
+        let mut gathered = Vec::new();
+        let mut members = Vec::new();
+        while let Some((r, parent, len)) = stack.pop() {
+            let at = pending.len() - len as usize;
+            members.clear();
+            members.extend_from_slice(&pending[at..]);
+            pending.truncate(at);
+            let new = sub.parents.len() as u32;
+            sub.perm.extend(members.iter().map(|&m| (m, new)));
+            sub.parents.push(parent);
+            sub.ranks.push(r);
+            sub.terminals += usize::from(self.is_terminal[r as usize]);
+            self.push_children(&members, new, &mut gathered, &mut stack, &mut pending);
+        }
+        sub
+    }
 }
 
 impl FinishedTrie {
