@@ -508,6 +508,58 @@ pub struct FinishedTrie {
     pub unreachable: usize,
 }
 
+/// The root's kind byte and label slots in the trie section.
+const ROOT_COLUMNS: (u8, [u32; 4]) = (0xFF, [0; 4]);
+
+/// An event's kind byte (`type << 3 | scattering`) and its object, material, lobe and light
+/// slots (`id + 1`, 0 = none) in the trie section.
+fn event_columns(e: &Event) -> (u8, [u32; 4]) {
+    let slot = |v: Option<u32>| v.map_or(0, |x| x + 1);
+    (
+        ((e.ty as u8) << 3) | e.scatter as u8,
+        [
+            slot(e.object.map(|v| v.0)),
+            slot(e.material.map(|v| v.0)),
+            slot(e.lobe.map(|v| v.0)),
+            slot(e.light.map(|v| v.0)),
+        ],
+    )
+}
+
+/// The trie section's raw bytes ([`PathTrie::encode`]) of `parents` and each node's
+/// [`event_columns`], every column written in parallel chunks.
+fn encode_columns(parents: &[u32], columns: impl Fn(usize) -> (u8, [u32; 4]) + Sync) -> Vec<u8> {
+    const STEP: usize = 1 << 14;
+    let n = parents.len();
+    let mut out = vec![0u8; n * 21];
+    let (parent_col, rest) = out.split_at_mut(n * 4);
+    let (kinds, slots) = rest.split_at_mut(n);
+    parent_col
+        .par_chunks_mut(4 * STEP)
+        .zip(parents.par_chunks(STEP))
+        .for_each(|(o, p)| {
+            for (o, &p) in o.chunks_exact_mut(4).zip(p) {
+                o.copy_from_slice(&p.to_le_bytes());
+            }
+        });
+    kinds.par_chunks_mut(STEP).enumerate().for_each(|(c, o)| {
+        for (j, o) in o.iter_mut().enumerate() {
+            *o = columns(c * STEP + j).0;
+        }
+    });
+    // The four label columns, one after the other.
+    slots
+        .par_chunks_mut(4 * STEP)
+        .enumerate()
+        .for_each(|(c, o)| {
+            for (j, o) in o.chunks_exact_mut(4).enumerate() {
+                let at = c * STEP + j;
+                o.copy_from_slice(&columns(at % n).1[at / n].to_le_bytes());
+            }
+        });
+    out
+}
+
 /// Parents per parallel sorting task of the finish.
 const SORT_PARENTS: usize = 1 << 12;
 
@@ -688,62 +740,17 @@ impl FinishedTrie {
         EventString(out)
     }
 
-    /// The same bytes as [`PathTrie::encode`] of [`FinishedTrie::into_trie`]: each column
-    /// in parallel, from per-event values.
+    /// The same bytes as [`PathTrie::encode`] of [`FinishedTrie::into_trie`], from
+    /// per-event column values.
     pub fn encode(&self) -> Vec<u8> {
-        let n = self.len();
-        let mut out = vec![0u8; n * 21];
-        let (parents, rest) = out.split_at_mut(n * 4);
-        let (kinds, rest) = rest.split_at_mut(n);
-        let (slots, _) = rest.split_at_mut(n * 16);
-        // Per event: its kind byte and its four label slots.
-        let slot = |v: Option<u32>| v.map_or(0, |x| x + 1);
-        let per_event: Vec<(u8, [u32; 4])> = self
-            .events
-            .iter()
-            .map(|e| {
-                (
-                    ((e.ty as u8) << 3) | e.scatter as u8,
-                    [
-                        slot(e.object.map(|v| v.0)),
-                        slot(e.material.map(|v| v.0)),
-                        slot(e.lobe.map(|v| v.0)),
-                        slot(e.light.map(|v| v.0)),
-                    ],
-                )
-            })
-            .collect();
+        let per_event: Vec<(u8, [u32; 4])> = self.events.iter().map(event_columns).collect();
         let ranks = &self.ranks;
-        const STEP: usize = 1 << 14;
-        parents
-            .par_chunks_mut(4 * STEP)
-            .zip(self.parents.par_chunks(STEP))
-            .for_each(|(o, p)| {
-                for (o, &p) in o.chunks_exact_mut(4).zip(p) {
-                    o.copy_from_slice(&p.to_le_bytes());
-                }
-            });
-        kinds
-            .par_chunks_mut(STEP)
-            .zip(ranks.par_chunks(STEP))
-            .for_each(|(o, r)| {
-                for (o, &r) in o.iter_mut().zip(r) {
-                    *o = per_event.get(r as usize).map_or(0xFF, |e| e.0);
-                }
-            });
-        // The four label columns, one after the other.
-        slots
-            .par_chunks_mut(4 * STEP)
-            .enumerate()
-            .for_each(|(c, o)| {
-                for (j, o) in o.chunks_exact_mut(4).enumerate() {
-                    let at = c * STEP + j;
-                    let (column, i) = (at / n, at % n);
-                    let v = per_event.get(ranks[i] as usize).map_or(0, |e| e.1[column]);
-                    o.copy_from_slice(&v.to_le_bytes());
-                }
-            });
-        out
+        encode_columns(&self.parents, |i| {
+            per_event
+                .get(ranks[i] as usize)
+                .copied()
+                .unwrap_or(ROOT_COLUMNS)
+        })
     }
 
     /// The finished trie as a [`PathTrie`].
@@ -1042,51 +1049,14 @@ impl PathTrie {
     /// (`type << 3 | scattering`, 0xFF for the root), then object, material, lobe and light
     /// slots `u32 × n` each (`id + 1`, 0 = none).
     pub fn encode(&self) -> Vec<u8> {
-        let n = self.len();
-        let mut out = vec![0u8; n * 21];
-        let (parents, rest) = out.split_at_mut(n * 4);
-        let (kinds, rest) = rest.split_at_mut(n);
-        let (objects, rest) = rest.split_at_mut(n * 4);
-        let (materials, rest) = rest.split_at_mut(n * 4);
-        let (lobes, lights) = rest.split_at_mut(n * 4);
-        let slot = |v: Option<u32>| v.map_or(0, |x| x + 1).to_le_bytes();
         let events = &self.events;
-        // The six columns are independent: written in parallel, each in one pass.
-        rayon::scope(|s| {
-            s.spawn(|_| {
-                for (o, &p) in parents.chunks_exact_mut(4).zip(&self.parents) {
-                    o.copy_from_slice(&p.to_le_bytes());
-                }
-            });
-            s.spawn(|_| {
-                for (i, (o, e)) in kinds.iter_mut().zip(events).enumerate() {
-                    *o = if i == 0 {
-                        0xFF
-                    } else {
-                        ((e.ty as u8) << 3) | e.scatter as u8
-                    };
-                }
-            });
-            s.spawn(|_| {
-                for (o, e) in objects.chunks_exact_mut(4).zip(events) {
-                    o.copy_from_slice(&slot(e.object.map(|v| v.0)));
-                }
-            });
-            s.spawn(|_| {
-                for (o, e) in materials.chunks_exact_mut(4).zip(events) {
-                    o.copy_from_slice(&slot(e.material.map(|v| v.0)));
-                }
-            });
-            s.spawn(|_| {
-                for (o, e) in lobes.chunks_exact_mut(4).zip(events) {
-                    o.copy_from_slice(&slot(e.lobe.map(|v| v.0)));
-                }
-            });
-            for (o, e) in lights.chunks_exact_mut(4).zip(events) {
-                o.copy_from_slice(&slot(e.light.map(|v| v.0)));
+        encode_columns(&self.parents, |i| {
+            if i == 0 {
+                ROOT_COLUMNS
+            } else {
+                event_columns(&events[i])
             }
-        });
-        out
+        })
     }
 
     /// Decodes and validates the column encoding: preorder structure (every node's parent is
