@@ -878,6 +878,43 @@ impl<'a> LocalTrie<'a> {
         }
     }
 
+    /// The child of `parent` by `key` if this handle has it (nothing is made).
+    #[inline]
+    pub fn get(&self, parent: NodeId, key: EventKey) -> Option<NodeId> {
+        let tag = u64::from(parent.0) << 32 | u64::from(key.0);
+        let mask = self.slots.len() - 1;
+        let mut i = (spread(tag) >> self.shift) as usize;
+        loop {
+            let s = self.slots[i & mask];
+            if s.tag == Self::EMPTY {
+                return None;
+            }
+            if s.tag == tag {
+                return Some(NodeId(s.child));
+            }
+            i += 1;
+        }
+    }
+
+    /// Starts loading the table entry of (`parent`, `key`) into the cache, for a lookup
+    /// soon after: a renderer that knows the next event before it knows whether it will
+    /// need the node (before tracing a shadow ray, say) hides the lookup's cache miss.
+    #[inline]
+    pub fn prefetch(&self, parent: NodeId, key: EventKey) {
+        let tag = u64::from(parent.0) << 32 | u64::from(key.0);
+        let i = (spread(tag) >> self.shift) as usize & (self.slots.len() - 1);
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: a prefetch only hints the cache; it never faults nor reads into the
+        // program, and the address is that of a live slot of this table anyway.
+        #[allow(unsafe_code)]
+        unsafe {
+            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+            _mm_prefetch::<_MM_HINT_T0>((&raw const self.slots[i]).cast::<i8>());
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = i;
+    }
+
     /// Makes the node (`parent`, `key`), found missing at free slot `at`.
     #[cold]
     #[inline(never)]
@@ -1478,6 +1515,29 @@ mod tests {
         assert_eq!(f.len(), want.len());
         assert_eq!(f.terminals, want.terminal_count());
         assert_eq!(f.into_trie(), want);
+    }
+
+    #[test]
+    fn get_and_prefetch_make_nothing() {
+        let mut a = Alphabet::new();
+        let ps = paths(&mut a);
+        let t = TrieBuilder::new();
+        let mut local = t.local();
+        let keys: Vec<EventKey> = ps[0].events().iter().map(|e| local.intern(*e)).collect();
+        // Nothing known yet: `get` finds nothing and neither call makes a node.
+        local.prefetch(NodeId::ROOT, keys[0]);
+        assert_eq!(local.get(NodeId::ROOT, keys[0]), None);
+        assert_eq!(local.made(), 0);
+        let mut n = NodeId::ROOT;
+        for &k in &keys {
+            let c = local.child_key(n, k);
+            local.prefetch(n, k);
+            assert_eq!(local.get(n, k), Some(c));
+            n = c;
+        }
+        assert_eq!(local.made(), keys.len() as u64);
+        assert_eq!(local.get(n, keys[0]), None);
+        assert_eq!(local.made(), keys.len() as u64);
     }
 
     #[test]

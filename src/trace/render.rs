@@ -189,6 +189,30 @@ impl PathSink for TileSink<'_> {
         Prefix { node, cursor }
     }
 
+    #[inline(always)]
+    fn prefetch(&mut self, p: &Prefix, key: u64, terminator: Option<u64>) {
+        let Some(trie) = self.trie.as_ref() else {
+            return;
+        };
+        let known = |k: u64| {
+            self.event_keys
+                .get(k as usize)
+                .filter(|&&e| e != u32::MAX)
+                .map(|&e| EventKey(e))
+        };
+        let Some(e) = known(key) else {
+            return;
+        };
+        match terminator.and_then(known) {
+            None => trie.prefetch(p.node, e),
+            Some(t) => {
+                if let Some(child) = trie.get(p.node, e) {
+                    trie.prefetch(child, t);
+                }
+            }
+        }
+    }
+
     fn contribute(&mut self, p: &Prefix, terminator: Event, key: u64, rgb: Vec3) {
         for (a, v) in self.beauty.iter_mut().zip(rgb.to_array()) {
             *a += f64::from(v);
