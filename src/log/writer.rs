@@ -604,9 +604,33 @@ fn encode_out_block(
     })
 }
 
+/// Bytes written between two requests to start writing the file back to disk.
+const WRITEBACK_BYTES: u64 = 4 << 20;
+
+/// Asks the kernel to start writing `[from, to)` of `file` back to disk, without waiting
+/// (Linux; elsewhere nothing): the final fsync then waits only for the tail.
+#[cfg(target_os = "linux")]
+fn start_writeback(file: &File, from: u64, to: u64) {
+    use std::os::fd::AsRawFd;
+    let (Ok(offset), Ok(len)) = (i64::try_from(from), i64::try_from(to - from)) else {
+        return;
+    };
+    // SAFETY: sync_file_range takes integers only (the descriptor is open: `file` is
+    // borrowed for the call); a failure only means the fsync does all the work.
+    #[allow(unsafe_code)]
+    unsafe {
+        libc::sync_file_range(file.as_raw_fd(), offset, len, libc::SYNC_FILE_RANGE_WRITE);
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn start_writeback(_file: &File, _from: u64, _to: u64) {}
+
 /// The finish's block writing, shared by its workers (see `write_final`).
 struct Stream<'p> {
     out: Out<'p>,
+    /// Bytes already handed to [`start_writeback`].
+    synced: u64,
     /// The next block number to encode, and to write.
     next_take: usize,
     next_write: usize,
@@ -639,7 +663,13 @@ impl Stream<'_> {
                     n_entries: b.n_entries,
                 });
                 self.out.write(&b.bytes)?;
-                self.out.pad()
+                self.out.pad()?;
+                if self.out.pos - self.synced >= WRITEBACK_BYTES {
+                    self.out.w.flush().map_err(|e| self.out.err(&e))?;
+                    start_writeback(self.out.w.get_ref(), self.synced, self.out.pos);
+                    self.synced = self.out.pos;
+                }
+                Ok(())
             });
             if let Err(e) = written {
                 self.failed = Some(e);
@@ -1100,6 +1130,7 @@ impl LogWriter {
         // taking a block while the blocks taken but not written hold more than `budget`
         // entries (unless it is the next to write), so memory stays bounded.
         let stream = Mutex::new(Stream {
+            synced: 0,
             out,
             next_take: 0,
             next_write: 0,
