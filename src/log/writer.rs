@@ -788,9 +788,11 @@ impl LogWriter {
     ///
     /// # Errors
     /// A usage error, and nothing is stored, if the block was made for another mode, a
-    /// pixel id is outside the image, a node id was not made by [`trie`](LogWriter::trie),
-    /// or a pixel was already submitted in another block. An I/O error writing the spill
-    /// file is returned here and by every later `submit` and `finish`.
+    /// pixel id is outside the image, a node id is beyond the ids [`trie`](LogWriter::trie)
+    /// has handed out (one inside them that was never made is refused by `finish`, which
+    /// also refuses a pixel holding one path under two trie handles' ids), or a pixel was
+    /// already submitted in another block. An I/O error writing the spill file is returned
+    /// here and by every later `submit` and `finish`.
     pub fn submit(&self, mut block: BlockBuilder) -> Result<(), LogError> {
         self.submit_and_clear(&mut block)
     }
@@ -937,8 +939,10 @@ impl LogWriter {
     ///
     /// # Errors
     /// A usage error naming the node and its event string if an event is invalid or uses a
-    /// label id outside the alphabet; the first I/O error. Either way the temporary files
-    /// are removed and nothing appears under `path`.
+    /// label id outside the alphabet; naming the pixel if an entry's node id was never made
+    /// or one path has two handles' ids in a pixel; if nodes are not reachable from the root;
+    /// the first I/O error. Either way the temporary files are removed and nothing appears
+    /// under `path`.
     pub fn finish(mut self) -> Result<LogSummary, LogError> {
         let summary = self.write_final()?;
         self.finished = true;
