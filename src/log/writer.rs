@@ -626,6 +626,24 @@ fn start_writeback(file: &File, from: u64, to: u64) {
 #[cfg(not(target_os = "linux"))]
 fn start_writeback(_file: &File, _from: u64, _to: u64) {}
 
+/// Marks a [`Stream`] failed and wakes its waiting workers if dropped by a panic.
+struct WakeOnPanic<'a, 'p>(&'a Mutex<Stream<'p>>, &'a Condvar);
+
+impl Drop for WakeOnPanic<'_, '_> {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            let mut st = lock(self.0);
+            if st.failed.is_none() {
+                st.failed = Some(LogError::inconsistent(
+                    "a worker encoding the log's blocks panicked",
+                    st.out.pos,
+                ));
+            }
+            self.1.notify_all();
+        }
+    }
+}
+
 /// The finish's block writing, shared by its workers (see `write_final`).
 struct Stream<'p> {
     out: Out<'p>,
@@ -1147,6 +1165,10 @@ impl LogWriter {
         let turn = Condvar::new();
         // (`encode_out_block` uses no rayon: a worker waiting on `turn` holds up no block.)
         let worker = || {
+            // A panic while encoding would leave the other workers waiting for a block that
+            // never comes: unwinding marks the stream failed and wakes them (rayon's scope
+            // then re-raises the panic).
+            let _wake = WakeOnPanic(&stream, &turn);
             loop {
                 let (j, (ci, range, entries)) = {
                     let mut st = lock(&stream);
