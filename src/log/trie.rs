@@ -864,33 +864,31 @@ impl<'a> LocalTrie<'a> {
     #[inline]
     pub fn child_key(&mut self, parent: NodeId, key: EventKey) -> NodeId {
         let tag = u64::from(parent.0) << 32 | u64::from(key.0);
-        let mask = self.slots.len() - 1;
-        let mut i = (spread(tag) >> self.shift) as usize;
-        loop {
-            let s = self.slots[i & mask];
-            if s.tag == Self::EMPTY {
-                return self.make(i & mask, tag, parent, key);
-            }
-            if s.tag == tag {
-                return NodeId(s.child);
-            }
-            i += 1;
+        match self.probe(tag) {
+            Ok(child) => child,
+            Err(free) => self.make(free, tag, parent, key),
         }
     }
 
     /// The child of `parent` by `key` if this handle has it (nothing is made).
     #[inline]
     pub fn get(&self, parent: NodeId, key: EventKey) -> Option<NodeId> {
-        let tag = u64::from(parent.0) << 32 | u64::from(key.0);
+        self.probe(u64::from(parent.0) << 32 | u64::from(key.0))
+            .ok()
+    }
+
+    /// The child whose tag is `tag`, or the free slot where it would go.
+    #[inline(always)]
+    fn probe(&self, tag: u64) -> Result<NodeId, usize> {
         let mask = self.slots.len() - 1;
         let mut i = (spread(tag) >> self.shift) as usize;
         loop {
             let s = self.slots[i & mask];
             if s.tag == Self::EMPTY {
-                return None;
+                return Err(i & mask);
             }
             if s.tag == tag {
-                return Some(NodeId(s.child));
+                return Ok(NodeId(s.child));
             }
             i += 1;
         }
