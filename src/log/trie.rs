@@ -788,7 +788,6 @@ pub struct LocalTrie<'a> {
     slots: Vec<Slot>,
     /// `64 - log2(slots.len())`: the hash's high bits pick a slot.
     shift: u32,
-    len: usize,
     chunk: Chunk,
     full: Vec<Chunk>,
     made: u64,
@@ -805,7 +804,6 @@ struct Slot {
 impl std::fmt::Debug for LocalTrie<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("LocalTrie")
-            .field("nodes", &self.len)
             .field("made", &self.made)
             .finish()
     }
@@ -826,7 +824,6 @@ impl<'a> LocalTrie<'a> {
                 1 << Self::INITIAL_SLOTS_LOG2
             ],
             shift: 64 - Self::INITIAL_SLOTS_LOG2,
-            len: 0,
             chunk: builder.new_chunk(),
             full: Vec::new(),
             made: 0,
@@ -925,12 +922,12 @@ impl<'a> LocalTrie<'a> {
         let id = self.chunk.next_id();
         self.chunk.nodes.push((parent.0, key.0));
         self.made += 1;
-        if 2 * (self.len + 1) > self.slots.len() {
+        // Every node made has one slot: `made` is the table's fill.
+        if 2 * self.made > self.slots.len() as u64 {
             self.grow();
             at = self.free_slot(tag);
         }
         self.slots[at] = Slot { tag, child: id };
-        self.len += 1;
         NodeId(id)
     }
 
@@ -1268,6 +1265,15 @@ mod tests {
         .collect()
     }
 
+    /// The finished trie of `ps` built through the shared map, one thread.
+    fn shared_trie(ps: &[EventString]) -> PathTrie {
+        let t = TrieBuilder::new();
+        for p in ps {
+            t.path(p.events());
+        }
+        t.finish().0
+    }
+
     #[test]
     fn preorder_is_independent_of_insertion_order() {
         let mut a = Alphabet::new();
@@ -1460,12 +1466,9 @@ mod tests {
         let mut a = Alphabet::new();
         let mut ps = paths(&mut a);
         ps.extend(many_paths(&mut a, 6000));
-        let shared = TrieBuilder::new();
-        for p in &ps {
-            shared.path(p.events());
-        }
-        let n_shared = shared.len();
-        let want = shared.finish().0;
+        let want = shared_trie(&ps);
+        // One node per distinct path (no duplicates in the shared map).
+        let n_shared = want.len();
         // Four handles on four threads, each making an overlapping part of the paths (twice,
         // so every lookup after the first finds its node), and the shared map making some.
         let t = TrieBuilder::new();
@@ -1557,11 +1560,7 @@ mod tests {
         }
         let f = t.finish_checked();
         assert_eq!(f.unreachable, 2);
-        let single = TrieBuilder::new();
-        for p in &ps {
-            single.path(p.events());
-        }
-        assert_eq!(f.into_trie(), single.finish().0);
+        assert_eq!(f.into_trie(), shared_trie(&ps));
     }
 
     #[test]
@@ -1587,10 +1586,6 @@ mod tests {
             }
         });
         let (trie, _) = t.finish();
-        let single = TrieBuilder::new();
-        for p in &ps {
-            single.path(p.events());
-        }
-        assert_eq!(trie, single.finish().0);
+        assert_eq!(trie, shared_trie(&ps));
     }
 }

@@ -1199,10 +1199,8 @@ impl LogWriter {
                 .map_err(&bad_entry);
                 let mut st = lock(&stream);
                 st.done.insert(j, (block, entries));
-                let next = st.next_write;
-                if let Some(first) = st.done.first_key_value()
-                    && *first.0 == next
-                {
+                // Only the next block in order unblocks writing (and the waiting workers).
+                if j == st.next_write {
                     st.write_ready();
                     turn.notify_all();
                 }

@@ -115,6 +115,16 @@ struct Padded<T>(T);
 /// World keys below this are mapped to the trie's event keys through a table.
 const WORLD_KEYS: u64 = 1 << 16;
 
+/// The trie's key of the event whose [`World`] key is `key` in `event_keys` (a sink's
+/// table), if already interned.
+#[inline(always)]
+fn known_key(event_keys: &[u32], key: u64) -> Option<EventKey> {
+    event_keys
+        .get(key as usize)
+        .filter(|&&k| k != u32::MAX)
+        .map(|&k| EventKey(k))
+}
+
 impl TileSink<'_> {
     /// The child of `parent` by `e`, whose [`World`] key is `key`: inline when the key is
     /// interned and the node known to this thread's trie handle.
@@ -123,10 +133,8 @@ impl TileSink<'_> {
         let Some(trie) = self.trie.as_mut() else {
             return parent;
         };
-        if let Some(&event_key) = self.event_keys.get(key as usize)
-            && event_key != u32::MAX
-        {
-            return trie.child_key(parent, EventKey(event_key));
+        if let Some(k) = known_key(&self.event_keys, key) {
+            return trie.child_key(parent, k);
         }
         self.child_new_key(parent, e, key)
     }
@@ -194,16 +202,10 @@ impl PathSink for TileSink<'_> {
         let Some(trie) = self.trie.as_ref() else {
             return;
         };
-        let known = |k: u64| {
-            self.event_keys
-                .get(k as usize)
-                .filter(|&&e| e != u32::MAX)
-                .map(|&e| EventKey(e))
-        };
-        let Some(e) = known(key) else {
+        let Some(e) = known_key(&self.event_keys, key) else {
             return;
         };
-        match terminator.and_then(known) {
+        match terminator.and_then(|t| known_key(&self.event_keys, t)) {
             None => trie.prefetch(p.node, e),
             Some(t) => {
                 if let Some(child) = trie.get(p.node, e) {
