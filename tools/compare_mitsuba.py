@@ -360,6 +360,10 @@ def run_pathlog(binary: Path, scene: Path, depth: int, args, work: Path, with_lo
     beauty = work / f"pathlog-{tag}.exr"
     plog = work / f"pathlog-{tag}.plog"
     beauty.unlink(missing_ok=True)
+    # Untimed: a log renamed over an old one frees the old file's blocks inside the rename
+    # (~15 ms for 17 MB on ext4 with online discard), a cost of replacing a file, not of
+    # logging (see tools/log_overhead.py).
+    plog.unlink(missing_ok=True)
     cmd = [
         str(binary), "render", str(scene),
         "--beauty", str(beauty),

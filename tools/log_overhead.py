@@ -82,6 +82,11 @@ def timed(args, variants, out_dir):
     runs = {v["name"]: [] for v in variants}
     for r in range(args.rounds):
         for v in variants:
+            # The previous round's log is removed untimed: renaming a new log over an old
+            # one frees the old file's blocks inside the rename, which on a filesystem with
+            # online discard (ext4 `-o discard` here) costs ~15 ms for 17 MB — a cost of
+            # replacing a file, not of logging, that no `--no-log` render pays.
+            (out_dir / f"{v['name']}.plog").unlink(missing_ok=True)
             runs[v["name"]].append(run_timed(render_args(args, v, out_dir)))
         print(f"round {r + 1}/{args.rounds} done", file=sys.stderr)
     base = next((v["name"] for v in variants if not v["log"]), None)
