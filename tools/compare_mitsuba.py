@@ -659,24 +659,49 @@ def run(args) -> dict:
     report["reference"] = {str(d): ref_meta[d] for d in args.depths}
 
     # ---- timed renders ----
+    # Interleaved: each repeat is one round of every renderer at every depth (Mitsuba's
+    # variants, then pathlog with and without a log per depth), so a change of host load
+    # during the run hits all renderers alike instead of whichever one was rendering then;
+    # each render keeps its fastest repeat.
     images = {}  # (renderer, depth) -> image
-    for v in args.variants:
-        jobs = [{"depth": d, "xml": mitsuba_xml(args.spp, d, "bench"), "spp": args.spp, "seed": args.seed,
-                 "npy": str(work / f"{v}-d{d}.npy")} for d in args.depths]
-        best = None
-        for rep in range(args.repeat):
-            log(f"rendering with Mitsuba {v}: {W}x{H}, {args.spp} spp, depths {args.depths}"
-                + (f" (repeat {rep + 1}/{args.repeat})" if args.repeat > 1 else ""))
+    mitsuba_best = {}  # variant -> best worker result so far
+    mitsuba_failed = {}  # variant -> failed worker result
+    binary = None
+    if not args.mitsuba_only:
+        binary = ensure_pathlog(args.pathlog.resolve() if args.pathlog != DEFAULT_PATHLOG else args.pathlog, args.build)
+    pathlog_best = {}  # (name, depth) -> best record
+    runs = (("pathlog", True), ("pathlog --no-log", False))
+    for rep in range(args.repeat):
+        round_note = f" (repeat {rep + 1}/{args.repeat})" if args.repeat > 1 else ""
+        for v in args.variants:
+            if v in mitsuba_failed:
+                continue
+            jobs = [{"depth": d, "xml": mitsuba_xml(args.spp, d, "bench"), "spp": args.spp, "seed": args.seed,
+                     "npy": str(work / f"{v}-d{d}.npy")} for d in args.depths]
+            log(f"rendering with Mitsuba {v}: {W}x{H}, {args.spp} spp, depths {args.depths}{round_note}")
             res = run_worker(v, "bench", jobs, args, work)
             if not res.get("ok"):
-                break
+                mitsuba_failed[v] = res
+                continue
+            best = mitsuba_best.get(v)
             if best is None:
-                best = res
+                mitsuba_best[v] = res
             else:
                 for b, r in zip(best["jobs"], res["jobs"]):
                     if r["render_seconds"] < b["render_seconds"]:
                         b.update({k: r[k] for k in ("render_seconds", "samples_per_second")})
-        if not res.get("ok"):
+        if binary is not None:
+            for d in args.depths:
+                for name, with_log in runs:
+                    log(f"rendering with {name}: {W}x{H}, {args.spp} spp, max depth {d}{round_note}")
+                    rec = run_pathlog(binary, scene, d, args, work, with_log)
+                    best = pathlog_best.get((name, d))
+                    if best is None or rec["render_seconds"] < best["render_seconds"]:
+                        pathlog_best[(name, d)] = rec
+
+    for v in args.variants:
+        if v in mitsuba_failed:
+            res = mitsuba_failed[v]
             msg = f"skipped: {res.get('error')}"
             if res.get("hint"):
                 msg += f" — {res['hint']}"
@@ -685,6 +710,7 @@ def run(args) -> dict:
                 log("    " + res["output_tail"].replace("\n", "\n    "))
             report["renderers"][v] = {"skipped": msg}
             continue
+        best = mitsuba_best[v]
         report["renderers"][v] = {"kind": "mitsuba", "threads": best.get("threads"),
                                   "mitsuba_version": best.get("mitsuba_version"), "per_depth": {}}
         for rec in best["jobs"]:
@@ -698,17 +724,11 @@ def run(args) -> dict:
         report["renderers"]["pathlog"] = {"skipped": "--mitsuba-only"}
         report["renderers"]["pathlog --no-log"] = {"skipped": "--mitsuba-only"}
     else:
-        binary = ensure_pathlog(args.pathlog.resolve() if args.pathlog != DEFAULT_PATHLOG else args.pathlog, args.build)
-        for name, with_log in (("pathlog", True), ("pathlog --no-log", False)):
+        for name, _ in runs:
             report["renderers"][name] = {"kind": "pathlog", "binary": str(binary), "per_depth": {}}
         for d in args.depths:
-            for name, with_log in (("pathlog", True), ("pathlog --no-log", False)):
-                best = None
-                for rep in range(args.repeat):
-                    log(f"rendering with {name}: {W}x{H}, {args.spp} spp, max depth {d}")
-                    rec = run_pathlog(binary, scene, d, args, work, with_log)
-                    if best is None or rec["render_seconds"] < best["render_seconds"]:
-                        best = rec
+            for name, _ in runs:
+                best = pathlog_best[(name, d)]
                 images[(name, d)] = best.pop("image")
                 report["renderers"][name]["per_depth"][str(d)] = {
                     k: best[k] for k in ("render_seconds", "samples_per_second", "process_seconds", "timed",
