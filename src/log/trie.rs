@@ -371,15 +371,30 @@ impl TrieBuilder {
         };
         // Children lists in one array (`kids[first[p]..first[p + 1]]` are `p`'s), each entry
         // `rank << 32 | id`, each list sorted (by event, then id): counted, then placed with
-        // `first[p + 1]` as `p`'s cursor, which ends where `p + 1`'s list starts.
+        // `first[p + 1]` as `p`'s cursor, which ends where `p + 1`'s list starts. Both passes
+        // run in parallel over ranges of parents: each task reads every node and writes only
+        // its parents' counts and lists, so each list is in chunk order, as one pass would
+        // make it.
+        let step = n
+            .div_ceil(rayon::current_num_threads().clamp(1, MAX_LIST_TASKS))
+            .max(1);
+        let in_range = |parent: u32, p0: usize, len: usize| {
+            (parent as usize).wrapping_sub(p0) < len && real(parent)
+        };
         let mut first = vec![0u32; n + 1];
-        for c in &all {
-            for &(parent, _) in &c.nodes {
-                if real(parent) {
-                    first[parent as usize + 1] += 1;
+        first[1..]
+            .par_chunks_mut(step)
+            .enumerate()
+            .for_each(|(t, counts)| {
+                let p0 = t * step;
+                for c in &all {
+                    for &(parent, _) in &c.nodes {
+                        if in_range(parent, p0, counts.len()) {
+                            counts[parent as usize - p0] += 1;
+                        }
+                    }
                 }
-            }
-        }
+            });
         let mut at = 0u32;
         for f in first.iter_mut() {
             let count = *f;
@@ -388,16 +403,34 @@ impl TrieBuilder {
         }
         // Now `first[p + 1]` is where `p`'s list starts; placing advances it to its end.
         let mut kids = vec![0u64; at as usize];
-        for c in &all {
-            let start = 1 + c.index * CHUNK_IDS;
-            for (k, &(parent, key)) in c.nodes.iter().enumerate() {
-                if real(parent) {
-                    let cursor = &mut first[parent as usize + 1];
-                    kids[*cursor as usize] =
-                        u64::from(rank[key as usize]) << 32 | u64::from(start + k as u32);
-                    *cursor += 1;
-                }
+        {
+            let list_start = |p: usize| if p < n { first[p + 1] } else { at } as usize;
+            let bounds: Vec<usize> = (0..n.div_ceil(step) + 1)
+                .map(|t| list_start((t * step).min(n)))
+                .collect();
+            let mut pieces = Vec::with_capacity(bounds.len());
+            let mut rest: &mut [u64] = &mut kids;
+            for (t, cursors) in first[1..].chunks_mut(step).enumerate() {
+                let (head, tail) = rest.split_at_mut(bounds[t + 1] - bounds[t]);
+                rest = tail;
+                pieces.push((t * step, cursors, head, bounds[t]));
             }
+            pieces
+                .into_par_iter()
+                .for_each(|(p0, cursors, lists, base)| {
+                    for c in &all {
+                        let start = 1 + c.index * CHUNK_IDS;
+                        for (k, &(parent, key)) in c.nodes.iter().enumerate() {
+                            if in_range(parent, p0, cursors.len()) {
+                                let cursor = &mut cursors[parent as usize - p0];
+                                lists[*cursor as usize - base] = u64::from(rank[key as usize])
+                                    << 32
+                                    | u64::from(start + k as u32);
+                                *cursor += 1;
+                            }
+                        }
+                    }
+                });
         }
         drop(all);
         let first = first;
@@ -559,6 +592,9 @@ fn encode_columns(parents: &[u32], columns: impl Fn(usize) -> (u8, [u32; 4]) + S
         });
     out
 }
+
+/// At most this many tasks build the finish's children lists (each reads every node).
+const MAX_LIST_TASKS: usize = 8;
 
 /// Parents per parallel sorting task of the finish.
 const SORT_PARENTS: usize = 1 << 12;
