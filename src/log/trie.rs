@@ -371,10 +371,9 @@ impl TrieBuilder {
         };
         // Children lists in one array (`kids[first[p]..first[p + 1]]` are `p`'s), each entry
         // `rank << 32 | id`, each list sorted (by event, then id): counted, then placed with
-        // `first[p + 1]` as `p`'s cursor, which ends where `p + 1`'s list starts. Both passes
-        // run in parallel over ranges of parents: each task reads every node and writes only
-        // its parents' counts and lists, so each list is in chunk order, as one pass would
-        // make it.
+        // `first[p + 1]` as `p`'s cursor, which ends where `p + 1`'s list starts, then sorted.
+        // Both passes run in parallel over ranges of parents: each task reads every node and
+        // writes only its parents' counts and lists.
         let step = n
             .div_ceil(rayon::current_num_threads().clamp(1, MAX_LIST_TASKS))
             .max(1);
@@ -430,32 +429,20 @@ impl TrieBuilder {
                             }
                         }
                     }
+                    // The cursors are now the lists' ends: each list runs from the one before.
+                    let mut from = 0;
+                    for &end in cursors.iter() {
+                        let to = end as usize - base;
+                        let list = &mut lists[from..to];
+                        if list.len() > 1 {
+                            list.sort_unstable();
+                        }
+                        from = to;
+                    }
                 });
         }
         drop(all);
         let first = first;
-        let range = |p: usize| first[p] as usize..first[p + 1] as usize;
-        // Each list sorted (by event, then id), in parallel over runs of parents.
-        {
-            let mut slices: Vec<(usize, &mut [u64])> = Vec::new();
-            let mut rest: &mut [u64] = &mut kids;
-            for p0 in (0..n).step_by(SORT_PARENTS) {
-                let p1 = (p0 + SORT_PARENTS).min(n);
-                let (head, tail) = rest.split_at_mut((first[p1] - first[p0]) as usize);
-                slices.push((p0, head));
-                rest = tail;
-            }
-            slices.into_par_iter().for_each(|(p0, slice)| {
-                let base = first[p0] as usize;
-                for p in p0..(p0 + SORT_PARENTS).min(n) {
-                    let r = range(p);
-                    let list = &mut slice[r.start - base..r.end - base];
-                    if list.len() > 1 {
-                        list.sort_unstable();
-                    }
-                }
-            });
-        }
         let is_terminal: Vec<bool> = by_event
             .iter()
             .map(|&k| table.events[k as usize].ty.is_terminator())
@@ -595,9 +582,6 @@ fn encode_columns(parents: &[u32], columns: impl Fn(usize) -> (u8, [u32; 4]) + S
 
 /// At most this many tasks build the finish's children lists (each reads every node).
 const MAX_LIST_TASKS: usize = 8;
-
-/// Parents per parallel sorting task of the finish.
-const SORT_PARENTS: usize = 1 << 12;
 
 /// Depth (root 0, camera 1) of the groups whose subtrees the finish walks in parallel.
 const SPLIT_DEPTH: u32 = 3;
