@@ -26,14 +26,17 @@ fn load_err(rel: &str) -> SceneError {
     }
 }
 
-/// A scene written to a fresh temporary directory (for small inline cases).
+/// A scene written to a fresh temporary directory (for small inline cases), loaded; the
+/// directory is removed again.
 fn load_str(name: &str, xml: &str) -> Result<SceneDesc, SceneError> {
     let dir =
         std::env::temp_dir().join(format!("pathlog-scene-test-{}-{name}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("scene.xml");
     std::fs::write(&path, xml).unwrap();
-    load_scene(&path, &[])
+    let loaded = load_scene(&path, &[]);
+    std::fs::remove_dir_all(&dir).unwrap();
+    loaded
 }
 
 fn close(a: Vec3, b: Vec3) -> bool {
