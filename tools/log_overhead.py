@@ -7,7 +7,8 @@ and renders timed one after the other see different host loads (what
 round's renders see about the same load, and reports per variant the fastest and median wall
 time (`render_seconds` of `render --json`, the log's finish included), CPU time (user + sys
 of the process), `log_finish_seconds`, and against `--no-log`: fastest/fastest and the
-median of the per-round ratios.
+median of the per-round ratios (with a 90 % bootstrap interval); with several builds that
+log, each later one is also compared round by round with the first.
 
 Variants are `NAME=BINARY` (with a log) or `NAME=BINARY:nolog`; by default the binary under
 test with and without a log. Comparing two builds in one run (e.g. before and after a
@@ -25,6 +26,7 @@ noise.
 import argparse
 import json
 import os
+import random
 import re
 import statistics
 import subprocess
@@ -78,6 +80,17 @@ def run_timed(cmd):
     }
 
 
+def paired(xs, ys, key):
+    """The median of the per-round ratios x/y − 1 and a 90 % bootstrap interval for it
+    (2000 resamples of the rounds, fixed seed: the same runs give the same interval)."""
+    ratios = [x[key] / y[key] for x, y in zip(xs, ys)]
+    rng = random.Random(0)
+    medians = sorted(statistics.median(rng.choices(ratios, k=len(ratios)))
+                     for _ in range(2000))
+    return (statistics.median(ratios) - 1, medians[int(0.05 * len(medians))] - 1,
+            medians[int(0.95 * len(medians)) - 1] - 1)
+
+
 def timed(args, variants, out_dir):
     runs = {v["name"]: [] for v in variants}
     for r in range(args.rounds):
@@ -106,12 +119,22 @@ def timed(args, variants, out_dir):
         if base and v["name"] != base:
             b = runs[base]
             rec["overhead_wall_min"] = rec["wall_min"] / min(x["wall"] for x in b) - 1
-            rec["overhead_wall_paired_median"] = statistics.median(
-                x["wall"] / y["wall"] for x, y in zip(rs, b)) - 1
+            wall = paired(rs, b, "wall")
+            cpu = paired(rs, b, "cpu")
+            rec["overhead_wall_paired_median"] = wall[0]
+            rec["overhead_wall_paired_ci90"] = wall[1:]
             rec["overhead_cpu_min"] = rec["cpu_min"] / min(x["cpu"] for x in b) - 1
-            rec["overhead_cpu_paired_median"] = statistics.median(
-                x["cpu"] / y["cpu"] for x, y in zip(rs, b)) - 1
+            rec["overhead_cpu_paired_median"] = cpu[0]
+            rec["overhead_cpu_paired_ci90"] = cpu[1:]
         report[v["name"]] = rec
+    # Two builds with a log: each later one against the first, round by round (more
+    # precise than comparing their overheads, each of which carries the no-log runs' noise).
+    logged = [v["name"] for v in variants if v["log"]]
+    for name in logged[1:]:
+        first = runs[logged[0]]
+        report[name]["against"] = logged[0]
+        report[name]["vs_first_wall_paired"] = paired(runs[name], first, "wall")
+        report[name]["vs_first_cpu_paired"] = paired(runs[name], first, "cpu")
     print(f"{args.width}x{args.height or args.width}, {args.spp} spp, max depth "
           f"{args.max_depth}, {args.threads} threads, {args.rounds} interleaved rounds; "
           f"against {base or '(no --no-log variant)'}")
@@ -125,6 +148,17 @@ def timed(args, variants, out_dir):
             line += (f"   {rec['overhead_wall_min']:+9.1%} {rec['overhead_wall_paired_median']:+7.1%}"
                      f"  {rec['overhead_cpu_min']:+8.1%} {rec['overhead_cpu_paired_median']:+7.1%}")
         print(line)
+    print("paired medians with 90 % bootstrap intervals:")
+    for name, rec in report.items():
+        if "overhead_wall_paired_ci90" in rec:
+            w, c = rec["overhead_wall_paired_ci90"], rec["overhead_cpu_paired_ci90"]
+            print(f"  {name:10s} against {base}: wall {rec['overhead_wall_paired_median']:+.1%} "
+                  f"[{w[0]:+.1%}, {w[1]:+.1%}], cpu {rec['overhead_cpu_paired_median']:+.1%} "
+                  f"[{c[0]:+.1%}, {c[1]:+.1%}]")
+        if "against" in rec:
+            w, c = rec["vs_first_wall_paired"], rec["vs_first_cpu_paired"]
+            print(f"  {name:10s} against {rec['against']}: wall {w[0]:+.1%} [{w[1]:+.1%}, "
+                  f"{w[2]:+.1%}], cpu {c[0]:+.1%} [{c[1]:+.1%}, {c[2]:+.1%}]")
     return report
 
 
