@@ -119,13 +119,12 @@ def timed(args, variants, out_dir):
         if base and v["name"] != base:
             b = runs[base]
             rec["overhead_wall_min"] = rec["wall_min"] / min(x["wall"] for x in b) - 1
-            wall = paired(rs, b, "wall")
-            cpu = paired(rs, b, "cpu")
-            rec["overhead_wall_paired_median"] = wall[0]
-            rec["overhead_wall_paired_ci90"] = wall[1:]
             rec["overhead_cpu_min"] = rec["cpu_min"] / min(x["cpu"] for x in b) - 1
-            rec["overhead_cpu_paired_median"] = cpu[0]
-            rec["overhead_cpu_paired_ci90"] = cpu[1:]
+            # (median, 90 % interval low, high) of the per-round ratios.
+            rec["overhead_wall_paired"] = paired(rs, b, "wall")
+            rec["overhead_cpu_paired"] = paired(rs, b, "cpu")
+            rec["overhead_wall_paired_median"] = rec["overhead_wall_paired"][0]
+            rec["overhead_cpu_paired_median"] = rec["overhead_cpu_paired"][0]
         report[v["name"]] = rec
     # Two builds with a log: each later one against the first, round by round (more
     # precise than comparing their overheads, each of which carries the no-log runs' noise).
@@ -133,8 +132,8 @@ def timed(args, variants, out_dir):
     for name in logged[1:]:
         first = runs[logged[0]]
         report[name]["against"] = logged[0]
-        report[name]["vs_first_wall_paired"] = paired(runs[name], first, "wall")
-        report[name]["vs_first_cpu_paired"] = paired(runs[name], first, "cpu")
+        report[name]["against_wall_paired"] = paired(runs[name], first, "wall")
+        report[name]["against_cpu_paired"] = paired(runs[name], first, "cpu")
     print(f"{args.width}x{args.height or args.width}, {args.spp} spp, max depth "
           f"{args.max_depth}, {args.threads} threads, {args.rounds} interleaved rounds; "
           f"against {base or '(no --no-log variant)'}")
@@ -149,16 +148,17 @@ def timed(args, variants, out_dir):
                      f"  {rec['overhead_cpu_min']:+8.1%} {rec['overhead_cpu_paired_median']:+7.1%}")
         print(line)
     print("paired medians with 90 % bootstrap intervals:")
+
+    def show(name, other, wall, cpu):
+        print(f"  {name:10s} against {other}: "
+              + ", ".join(f"{what} {m:+.1%} [{lo:+.1%}, {hi:+.1%}]"
+                          for what, (m, lo, hi) in (("wall", wall), ("cpu", cpu))))
+
     for name, rec in report.items():
-        if "overhead_wall_paired_ci90" in rec:
-            w, c = rec["overhead_wall_paired_ci90"], rec["overhead_cpu_paired_ci90"]
-            print(f"  {name:10s} against {base}: wall {rec['overhead_wall_paired_median']:+.1%} "
-                  f"[{w[0]:+.1%}, {w[1]:+.1%}], cpu {rec['overhead_cpu_paired_median']:+.1%} "
-                  f"[{c[0]:+.1%}, {c[1]:+.1%}]")
+        if "overhead_wall_paired" in rec:
+            show(name, base, rec["overhead_wall_paired"], rec["overhead_cpu_paired"])
         if "against" in rec:
-            w, c = rec["vs_first_wall_paired"], rec["vs_first_cpu_paired"]
-            print(f"  {name:10s} against {rec['against']}: wall {w[0]:+.1%} [{w[1]:+.1%}, "
-                  f"{w[2]:+.1%}], cpu {c[0]:+.1%} [{c[1]:+.1%}, {c[2]:+.1%}]")
+            show(name, rec["against"], rec["against_wall_paired"], rec["against_cpu_paired"])
     return report
 
 
