@@ -773,6 +773,50 @@ impl FinishedTrie {
         })
     }
 
+    /// The bytes of [`FinishedTrie::encode`], handed to `emit` in order a piece at a time
+    /// (at most 64 KiB each, the parents column as it is in memory on little-endian
+    /// machines), so a writer can checksum and write the section without holding it all.
+    /// Stops at `emit`'s first error.
+    pub fn emit_encoded<E>(&self, mut emit: impl FnMut(&[u8]) -> Result<(), E>) -> Result<(), E> {
+        const PIECE: usize = 1 << 16;
+        let per_event: Vec<(u8, [u32; 4])> = self.events.iter().map(event_columns).collect();
+        let columns = |i: usize| {
+            per_event
+                .get(self.ranks[i] as usize)
+                .copied()
+                .unwrap_or(ROOT_COLUMNS)
+        };
+        let mut buf: Vec<u8> = Vec::with_capacity(PIECE);
+        if cfg!(target_endian = "little") {
+            for c in self.parents.chunks(PIECE / 4) {
+                emit(bytemuck::cast_slice(c))?;
+            }
+        } else {
+            for c in self.parents.chunks(PIECE / 4) {
+                buf.clear();
+                buf.extend(c.iter().flat_map(|p| p.to_le_bytes()));
+                emit(&buf)?;
+            }
+        }
+        let n = self.parents.len();
+        for start in (0..n).step_by(PIECE) {
+            buf.clear();
+            buf.extend((start..(start + PIECE).min(n)).map(|i| columns(i).0));
+            emit(&buf)?;
+        }
+        for slot in 0..4 {
+            for start in (0..n).step_by(PIECE / 4) {
+                buf.clear();
+                buf.extend(
+                    (start..(start + PIECE / 4).min(n))
+                        .flat_map(|i| columns(i).1[slot].to_le_bytes()),
+                );
+                emit(&buf)?;
+            }
+        }
+        Ok(())
+    }
+
     /// The finished trie as a [`PathTrie`].
     pub fn into_trie(self) -> PathTrie {
         let events = self
@@ -1529,6 +1573,7 @@ mod tests {
         assert_eq!(f.unreachable, 0);
         // The compact form encodes to the same bytes and names the same paths.
         assert_eq!(f.encode(), want.encode());
+        assert_eq!(emitted(&f), f.encode());
         for (i, node) in made.iter().flatten().chain(&by_shared) {
             let id = NodeId(f.perm[node.index()]);
             assert_eq!(f.event_string(id), ps[*i], "path {i}");
@@ -1536,6 +1581,60 @@ mod tests {
         assert_eq!(f.len(), want.len());
         assert_eq!(f.terminals, want.terminal_count());
         assert_eq!(f.into_trie(), want);
+    }
+
+    /// The pieces of [`FinishedTrie::emit_encoded`], joined.
+    fn emitted(f: &FinishedTrie) -> Vec<u8> {
+        let mut out = Vec::new();
+        f.emit_encoded(|b| {
+            assert!(
+                !b.is_empty() && b.len() <= 1 << 16,
+                "a piece of {} bytes",
+                b.len()
+            );
+            out.extend_from_slice(b);
+            Ok::<(), ()>(())
+        })
+        .unwrap();
+        out
+    }
+
+    #[test]
+    fn emitted_pieces_are_the_encoding_of_a_large_trie() {
+        // 1 + 1 + 300 + 300 × 300 nodes: every column spans several pieces.
+        let mut a = Alphabet::new();
+        let labels: Vec<String> = (0..300).map(|i| format!("o{i}")).collect();
+        let events: Vec<Event> = labels
+            .iter()
+            .map(|l| {
+                EventString::parse(&format!("C<RD'{l}'>B"), &mut a)
+                    .unwrap()
+                    .events()[1]
+            })
+            .collect();
+        let t = TrieBuilder::new();
+        let mut local = t.local();
+        let c = local.child(NodeId::ROOT, Event::camera());
+        for &e1 in &events {
+            let n1 = local.child(c, e1);
+            for &e2 in &events {
+                local.child(n1, e2);
+            }
+        }
+        drop(local);
+        let f = t.finish_checked();
+        assert_eq!(f.len(), 2 + 300 + 300 * 300);
+        assert_eq!(emitted(&f), f.encode());
+        // A failing sink stops the emission at once.
+        let mut calls = 0;
+        assert_eq!(
+            f.emit_encoded(|_| {
+                calls += 1;
+                Err("full")
+            }),
+            Err("full")
+        );
+        assert_eq!(calls, 1);
     }
 
     #[test]

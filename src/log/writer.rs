@@ -402,6 +402,35 @@ impl Out<'_> {
         self.pad()?;
         Ok(at)
     }
+
+    /// [`Out::section`] for stored bytes that `emit` hands over in pieces (called twice:
+    /// once for the checksum, once to write them); returns the frame's offset.
+    fn section_emitted(
+        &mut self,
+        kind: [u8; 4],
+        emit: impl Fn(&mut dyn FnMut(&[u8]) -> Result<(), LogError>) -> Result<(), LogError>,
+    ) -> Result<u64, LogError> {
+        let at = self.pos;
+        let mut crc = crc32fast::Hasher::new();
+        let mut len = 0u64;
+        emit(&mut |b| {
+            crc.update(b);
+            len += b.len() as u64;
+            Ok(())
+        })?;
+        let frame = SectionFrame {
+            kind,
+            codec: 0,
+            stored_len: len,
+            raw_len: len,
+            crc: crc.finalize(),
+        };
+        self.write(&frame.to_bytes())?;
+        emit(&mut |b| self.write(b))?;
+        debug_assert_eq!(self.pos - at, (FRAME_LEN as u64) + len);
+        self.pad()?;
+        Ok(at)
+    }
 }
 
 fn add_sizes(total: &mut SegmentSizes, s: &SegmentSizes) {
@@ -634,9 +663,10 @@ impl Drop for WakeOnPanic<'_, '_> {
         if std::thread::panicking() {
             let mut st = lock(self.0);
             if st.failed.is_none() {
+                let at = st.out.as_ref().map_or(0, |o| o.pos);
                 st.failed = Some(LogError::inconsistent(
                     "a worker encoding the log's blocks panicked",
-                    st.out.pos,
+                    at,
                 ));
             }
             self.1.notify_all();
@@ -646,7 +676,9 @@ impl Drop for WakeOnPanic<'_, '_> {
 
 /// The finish's block writing, shared by its workers (see `write_final`).
 struct Stream<'p> {
-    out: Out<'p>,
+    /// The file, once the trie section is in it (blocks follow it, so none is written
+    /// before: encoded blocks wait in `done`).
+    out: Option<Out<'p>>,
     /// Bytes already handed to [`start_writeback`].
     synced: u64,
     /// The next block number to encode, and to write.
@@ -663,9 +695,10 @@ struct Stream<'p> {
 }
 
 impl Stream<'_> {
-    /// Writes the finished blocks that are next in order.
+    /// Writes the finished blocks that are next in order (none before the trie section).
     fn write_ready(&mut self) {
         while self.failed.is_none()
+            && let Some(out) = self.out.as_mut()
             && let Some((block, entries)) = self.done.remove(&self.next_write)
         {
             self.next_write += 1;
@@ -673,19 +706,19 @@ impl Stream<'_> {
             let written = block.and_then(|b| {
                 add_sizes(&mut self.sizes, &b.sizes);
                 self.index.push(BlockIndexEntry {
-                    offset: self.out.pos,
+                    offset: out.pos,
                     len: b.bytes.len() as u64,
                     first_pixel: b.first_pixel,
                     last_pixel: b.last_pixel,
                     n_pixels: b.n_pixels,
                     n_entries: b.n_entries,
                 });
-                self.out.write(&b.bytes)?;
-                self.out.pad()?;
-                if self.out.pos - self.synced >= WRITEBACK_BYTES {
-                    self.out.w.flush().map_err(|e| self.out.err(&e))?;
-                    start_writeback(self.out.w.get_ref(), self.synced, self.out.pos);
-                    self.synced = self.out.pos;
+                out.write(&b.bytes)?;
+                out.pad()?;
+                if out.pos - self.synced >= WRITEBACK_BYTES {
+                    out.w.flush().map_err(|e| out.err(&e))?;
+                    start_writeback(out.w.get_ref(), self.synced, out.pos);
+                    self.synced = out.pos;
                 }
                 Ok(())
             });
@@ -953,7 +986,8 @@ impl LogWriter {
     /// their first pixel (node ids renumbered, entries re-sorted, the final colour codec and
     /// block codec applied; overlapping tiles regrouped into disjoint row ranges, see the
     /// [module documentation](self)), the index and the footer to `<path>.tmp-<pid>-<n>`;
-    /// fsyncs it, renames it to `path`, fsyncs the folder and removes the spill file.
+    /// removes the spill file (its memory is released on a thread of its own meanwhile),
+    /// fsyncs the log, renames it to `path` and fsyncs the folder.
     ///
     /// # Errors
     /// A usage error naming the node and its event string if an event is invalid or uses a
@@ -1134,26 +1168,17 @@ impl LogWriter {
             .batch_entries
             .unwrap_or(BATCH_ENTRIES_PER_THREAD * rayon::current_num_threads().max(1) as u64);
 
-        // The trie section: compressed (in parallel frames) when the blocks are, else raw,
-        // as the blocks.
-        let raw = trie.encode();
-        let trie_offset = if let BlockCodec::Zstd(_) = opts.codec {
-            let z = compress_frames(&raw, TRIE_ZSTD_LEVEL)
-                .map_err(|e| LogError::io(&e, out.pos).with_path(tmp_shown.clone()))?;
-            out.section(SECTION_TRIE, 1, &z, raw.len())?
-        } else {
-            out.section(SECTION_TRIE, 0, &raw, raw.len())?
-        };
-        drop(raw);
-
-        // The blocks, encoded in parallel and written in order as soon as each one and all
-        // before it are done: workers take block numbers in order, and whoever finishes the
-        // next one to write writes it and any finished after it. A worker waits before
-        // taking a block while the blocks taken but not written hold more than `budget`
-        // entries (unless it is the next to write), so memory stays bounded.
+        // Then the trie section and the blocks. The trie section (compressed in parallel
+        // frames when the blocks are, else raw, as the blocks) is encoded by one worker while
+        // the others start on the blocks; blocks are encoded in parallel and written in
+        // order, after the trie section, as soon as each one and all before it are done:
+        // workers take block numbers in order, and whoever finishes the next one to write
+        // writes it and any finished after it. A worker waits before taking a block while
+        // the blocks taken but not written hold more than `budget` entries (unless it is the
+        // next to write), so memory stays bounded.
         let stream = Mutex::new(Stream {
             synced: 0,
-            out,
+            out: None,
             next_take: 0,
             next_write: 0,
             in_flight: 0,
@@ -1163,6 +1188,35 @@ impl LogWriter {
             failed: None,
         });
         let turn = Condvar::new();
+        // Writes the trie section, then hands the file to the block writers.
+        let mut trie_offset = None;
+        let trie_section = || {
+            let _wake = WakeOnPanic(&stream, &turn);
+            let mut out = out;
+            let written = match opts.codec {
+                // Raw: straight from the trie's columns, without a copy of the section.
+                BlockCodec::Raw => out.section_emitted(SECTION_TRIE, |w| trie.emit_encoded(w)),
+                BlockCodec::Zstd(_) => {
+                    let raw = trie.encode();
+                    match compress_frames(&raw, TRIE_ZSTD_LEVEL) {
+                        Ok(z) => out.section(SECTION_TRIE, 1, &z, raw.len()),
+                        Err(e) => Err(LogError::io(&e, out.pos).with_path(tmp_shown.clone())),
+                    }
+                }
+            };
+            let mut st = lock(&stream);
+            match written {
+                Ok(at) => {
+                    trie_offset = Some(at);
+                    st.out = Some(out);
+                    st.write_ready();
+                }
+                Err(e) => {
+                    st.failed.get_or_insert(e);
+                }
+            }
+            turn.notify_all();
+        };
         // (`encode_out_block` uses no rayon: a worker waiting on `turn` holds up no block.)
         let worker = || {
             // A panic while encoding would leave the other workers waiting for a block that
@@ -1210,10 +1264,11 @@ impl LogWriter {
             for _ in 1..rayon::current_num_threads().max(1) {
                 s.spawn(|_| worker());
             }
+            trie_section();
             worker();
         });
         let Stream {
-            mut out,
+            out,
             index,
             sizes,
             failed,
@@ -1222,8 +1277,24 @@ impl LogWriter {
         if let Some(e) = failed {
             return Err(e);
         }
+        let (Some(mut out), Some(trie_offset)) = (out, trie_offset) else {
+            return Err(LogError::inconsistent(
+                "the trie section was not written (a writer bug)",
+                0,
+            )
+            .with_path(tmp_shown.clone()));
+        };
         drop(views);
-        drop(map);
+        // The spill is read: removed now, and its memory released (the map and the file's
+        // cached pages: ~1.5 ms for 17 MB on Linux) on a thread of its own while the log is
+        // synced and renamed. If no thread can be started, it is released here.
+        let _ = fs::remove_file(&self.spill_path);
+        let release = std::thread::Builder::new()
+            .name("pathlog-spill-release".into())
+            .spawn(move || {
+                drop(map);
+                drop(spill_file);
+            });
 
         let index_bytes = bincode::serde::encode_to_vec(&index, bincode::config::standard())
             .expect("a block index always encodes");
@@ -1263,7 +1334,10 @@ impl LogWriter {
                 let _ = d.sync_all();
             }
         }
-        drop(spill_file);
+        if let Ok(t) = release {
+            let _ = t.join();
+        }
+        // Where an open file cannot be removed (Windows), it can be now.
         let _ = fs::remove_file(&self.spill_path);
         Ok(LogSummary {
             path: self.final_path.clone(),
