@@ -403,21 +403,22 @@ impl Out<'_> {
         Ok(at)
     }
 
-    /// [`Out::section`] for stored bytes that `emit` hands over in pieces (called twice:
-    /// once for the checksum, once to write them); returns the frame's offset.
+    /// [`Out::section`] for stored bytes that `emit` hands over in pieces: the frame is
+    /// written last, at its place, once the bytes' checksum is known; returns the frame's
+    /// offset.
     fn section_emitted(
         &mut self,
         kind: [u8; 4],
-        emit: impl Fn(&mut dyn FnMut(&[u8]) -> Result<(), LogError>) -> Result<(), LogError>,
+        emit: impl FnOnce(&mut dyn FnMut(&[u8]) -> Result<(), LogError>) -> Result<(), LogError>,
     ) -> Result<u64, LogError> {
         let at = self.pos;
+        self.write(&[0u8; FRAME_LEN])?;
         let mut crc = crc32fast::Hasher::new();
-        let mut len = 0u64;
         emit(&mut |b| {
             crc.update(b);
-            len += b.len() as u64;
-            Ok(())
+            self.write(b)
         })?;
+        let len = self.pos - at - FRAME_LEN as u64;
         let frame = SectionFrame {
             kind,
             codec: 0,
@@ -425,11 +426,44 @@ impl Out<'_> {
             raw_len: len,
             crc: crc.finalize(),
         };
-        self.write(&frame.to_bytes())?;
-        emit(&mut |b| self.write(b))?;
-        debug_assert_eq!(self.pos - at, (FRAME_LEN as u64) + len);
+        self.w.flush().map_err(|e| self.err(&e))?;
+        write_at(self.w.get_ref(), &frame.to_bytes(), at).map_err(|e| self.err(&e))?;
         self.pad()?;
         Ok(at)
+    }
+}
+
+/// Writes all of `bytes` at `offset` of `file`, leaving its position where it was.
+fn write_at(file: &File, bytes: &[u8], offset: u64) -> std::io::Result<()> {
+    #[cfg(unix)]
+    {
+        std::os::unix::fs::FileExt::write_all_at(file, bytes, offset)
+    }
+    #[cfg(windows)]
+    {
+        use std::io::{Seek, SeekFrom};
+        // `seek_write` moves the position: put it back.
+        let mut f = file;
+        let here = f.stream_position()?;
+        let mut done = 0;
+        while done < bytes.len() {
+            let n = std::os::windows::fs::FileExt::seek_write(
+                file,
+                &bytes[done..],
+                offset + done as u64,
+            )?;
+            if n == 0 {
+                return Err(std::io::ErrorKind::WriteZero.into());
+            }
+            done += n;
+        }
+        f.seek(SeekFrom::Start(here))?;
+        Ok(())
+    }
+    #[cfg(not(any(unix, windows)))]
+    {
+        let _ = (file, bytes, offset);
+        Err(std::io::ErrorKind::Unsupported.into())
     }
 }
 
