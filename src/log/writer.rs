@@ -427,44 +427,20 @@ impl Out<'_> {
             crc: crc.finalize(),
         };
         self.w.flush().map_err(|e| self.err(&e))?;
-        write_at(self.w.get_ref(), &frame.to_bytes(), at).map_err(|e| self.err(&e))?;
+        write_at(self.w.get_ref(), &frame.to_bytes(), at, self.pos).map_err(|e| self.err(&e))?;
         self.pad()?;
         Ok(at)
     }
 }
 
-/// Writes all of `bytes` at `offset` of `file`, leaving its position where it was.
-fn write_at(file: &File, bytes: &[u8], offset: u64) -> std::io::Result<()> {
-    #[cfg(unix)]
-    {
-        std::os::unix::fs::FileExt::write_all_at(file, bytes, offset)
-    }
-    #[cfg(windows)]
-    {
-        use std::io::{Seek, SeekFrom};
-        // `seek_write` moves the position: put it back.
-        let mut f = file;
-        let here = f.stream_position()?;
-        let mut done = 0;
-        while done < bytes.len() {
-            let n = std::os::windows::fs::FileExt::seek_write(
-                file,
-                &bytes[done..],
-                offset + done as u64,
-            )?;
-            if n == 0 {
-                return Err(std::io::ErrorKind::WriteZero.into());
-            }
-            done += n;
-        }
-        f.seek(SeekFrom::Start(here))?;
-        Ok(())
-    }
-    #[cfg(not(any(unix, windows)))]
-    {
-        let _ = (file, bytes, offset);
-        Err(std::io::ErrorKind::Unsupported.into())
-    }
+/// Writes all of `bytes` at `offset` of `file`, then moves its position to `end`.
+fn write_at(file: &File, bytes: &[u8], offset: u64, end: u64) -> std::io::Result<()> {
+    use std::io::{Seek, SeekFrom};
+    let mut f = file;
+    f.seek(SeekFrom::Start(offset))?;
+    f.write_all(bytes)?;
+    f.seek(SeekFrom::Start(end))?;
+    Ok(())
 }
 
 fn add_sizes(total: &mut SegmentSizes, s: &SegmentSizes) {
