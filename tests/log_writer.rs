@@ -828,9 +828,15 @@ fn nothing_under_the_final_name_until_finish() {
     let names = dir.names();
     assert_eq!(names.len(), 1, "{names:?}");
     assert!(names[0].starts_with("frame.plog.spill-"), "{names:?}");
+    let started = std::time::Instant::now();
     let summary = writer.finish().unwrap();
+    let took = started.elapsed().as_secs_f64();
     assert_eq!(summary.path, path);
     assert_eq!(dir.names(), ["frame.plog"], "no temporary file remains");
+    // The finish's phases are measured, in order, inside the call.
+    let t = summary.times;
+    assert!(t.trie >= 0.0 && t.write > 0.0 && t.sync > 0.0, "{t:?}");
+    assert!(t.trie + t.write + t.sync <= took, "{t:?} in {took} s");
     let log = parse_log(&path);
     assert_eq!(log.header.counts.pixels, 16);
 

@@ -76,6 +76,8 @@ def run_timed(cmd):
     return {
         "wall": float(info["render_seconds"]),
         "finish": float(info.get("log_finish_seconds", 0.0)),
+        # The finish by phase (binaries from 2026-12-14 on; older ones print none).
+        "phases": (info.get("log") or {}).get("finish_phases"),
         "cpu": usage.ru_utime + usage.ru_stime,
     }
 
@@ -116,6 +118,9 @@ def timed(args, variants, out_dir):
             "finish_median": statistics.median(x["finish"] for x in rs),
             "runs": rs,
         }
+        if all(x["phases"] for x in rs):
+            rec["finish_phases_median"] = {
+                k: statistics.median(x["phases"][k] for x in rs) for k in rs[0]["phases"]}
         if base and v["name"] != base:
             b = runs[base]
             rec["overhead_wall_min"] = rec["wall_min"] / min(x["wall"] for x in b) - 1
@@ -147,6 +152,11 @@ def timed(args, variants, out_dir):
             line += (f"   {rec['overhead_wall_min']:+9.1%} {rec['overhead_wall_paired_median']:+7.1%}"
                      f"  {rec['overhead_cpu_min']:+8.1%} {rec['overhead_cpu_paired_median']:+7.1%}")
         print(line)
+    for name, rec in report.items():
+        if "finish_phases_median" in rec:
+            print(f"  {name}: finish by phase (medians) "
+                  + ", ".join(f"{k} {v * 1e3:.1f} ms"
+                              for k, v in rec["finish_phases_median"].items()))
     print("paired medians with 90 % bootstrap intervals:")
 
     def show(name, other, wall, cpu):

@@ -26,7 +26,7 @@ pub use error::{LogError, LogErrorKind};
 pub use format::{BlockCodec, ColourCodec, LogHeader, LogMode, RenderInfo, ValuePolicy};
 pub use reader::{LogReader, SalvageReport, VerifyReport};
 pub use trie::{EventKey, FinishedTrie, LocalTrie, NodeId, PathTrie, TrieBuilder, TrieCache};
-pub use writer::{LogSummary, LogWriter, WriterOptions};
+pub use writer::{FinishTimes, LogSummary, LogWriter, WriterOptions};
 
 /// A pixel's id: `y * width + x`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]

@@ -138,6 +138,7 @@ use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::{Condvar, Mutex, MutexGuard, OnceLock};
+use std::time::Instant;
 
 use rayon::prelude::*;
 
@@ -201,6 +202,19 @@ pub struct LogSummary {
     pub file_len: u64,
     /// Decoded and stored bytes per block segment, summed over all blocks.
     pub sizes: SegmentSizes,
+    /// Where [`LogWriter::finish`]'s time went.
+    pub times: FinishTimes,
+}
+
+/// The phases of [`LogWriter::finish`], in seconds of wall time; they add up to its whole.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FinishTimes {
+    /// Renumbering the trie (while the spill is read back) and checking its events.
+    pub trie: f64,
+    /// Writing the file: header, trie section, blocks (encoded in parallel), index, footer.
+    pub write: f64,
+    /// Making it durable under its name: flush, fsync, rename, the folder's fsync.
+    pub sync: f64,
 }
 
 /// Where one spilled block is and what it holds.
@@ -1027,6 +1041,7 @@ impl LogWriter {
     }
 
     fn write_final(&mut self) -> Result<LogSummary, LogError> {
+        let start = Instant::now();
         let mut spill = std::mem::take(&mut *lock(&self.spill));
         if let Some(e) = spill.failed.take() {
             return Err(e);
@@ -1082,6 +1097,7 @@ impl LogWriter {
             .with_path(self.final_path.display().to_string()));
         }
         self.check_trie(&trie)?;
+        let trie_done = Instant::now();
         let (views, orders) = prepared.map_err(|e| e.with_path(spill_shown.clone()))?;
         let n_out_blocks: u64 = clusters.iter().map(|c| c.out_blocks()).sum();
         let c = &spill.counts;
@@ -1321,6 +1337,7 @@ impl LogWriter {
         out.write(&footer.to_bytes())?;
         let file_len = out.pos;
         debug_assert_eq!(file_len, footer.file_len);
+        let written = Instant::now();
 
         // (3) Durably in place under the final name.
         let pos = out.pos;
@@ -1349,11 +1366,17 @@ impl LogWriter {
         }
         // Where an open file cannot be removed (Windows), it can be now.
         let _ = fs::remove_file(&self.spill_path);
+        let end = Instant::now();
         Ok(LogSummary {
             path: self.final_path.clone(),
             header,
             file_len,
             sizes,
+            times: FinishTimes {
+                trie: (trie_done - start).as_secs_f64(),
+                write: (written - trie_done).as_secs_f64(),
+                sync: (end - written).as_secs_f64(),
+            },
         })
     }
 
