@@ -42,10 +42,9 @@ pub trait PathSink {
     fn extend(&mut self, prefix: &Self::Prefix, e: Event, key: u64) -> Self::Prefix;
     /// A contribution of the path `prefix` + `terminator` (`L` or `B`, identified by `key`).
     fn contribute(&mut self, prefix: &Self::Prefix, terminator: Event, key: u64, rgb: Vec3);
-    /// A hint: `extend(prefix, e)` with `e`'s key `key` may follow soon (and then, if
-    /// `terminator` is given, a contribution ending in that key's event), so the sink can
+    /// A hint: `extend(prefix, e)` with `e`'s key `key` may follow soon, so the sink can
     /// start loading what it will look up. Changes nothing.
-    fn prefetch(&mut self, _prefix: &Self::Prefix, _key: u64, _terminator: Option<u64>) {}
+    fn prefetch(&mut self, _prefix: &Self::Prefix, _key: u64) {}
 }
 
 /// Counters of one render (summed over samples).
@@ -131,7 +130,7 @@ pub fn trace_sample<S: PathSink>(
         let bsdf = &world.bsdfs[world.shape_bsdf[shape]];
         if !bsdf.has_delta_only() {
             for &lobe in bsdf.nee_lobes() {
-                sink.prefetch(&prefix, World::scatter_key(shape, lobe), None);
+                sink.prefetch(&prefix, World::scatter_key(shape, lobe));
             }
         }
         let frame = Frame::from_normal(hit.ns);
@@ -154,12 +153,6 @@ pub fn trace_sample<S: PathSink>(
                 *fl = bsdf.eval_lobe(lobe, wo, wi);
             }
             if f.iter().any(|&fl| fl != Vec3::ZERO) {
-                for (&lobe, &fl) in lobes.iter().zip(&f) {
-                    if fl != Vec3::ZERO {
-                        let key = World::scatter_key(shape, lobe);
-                        sink.prefetch(&prefix, key, Some(World::light_key(l)));
-                    }
-                }
                 stats.shadow_rays += 1;
                 let origin = offset_origin(hit.p, hit.ng, ls.wi);
                 let reach = if ls.dist.is_finite() {

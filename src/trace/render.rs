@@ -197,21 +197,16 @@ impl PathSink for TileSink<'_> {
         Prefix { node, cursor }
     }
 
+    // Only the (prefix, lobe) entry: also prefetching the terminator's entry below it
+    // before the shadow ray (a `get` of the child, then a prefetch) cost 1 % more
+    // instructions, saved no cache misses and was no faster (measured 2026-12-14).
     #[inline(always)]
-    fn prefetch(&mut self, p: &Prefix, key: u64, terminator: Option<u64>) {
+    fn prefetch(&mut self, p: &Prefix, key: u64) {
         let Some(trie) = self.trie.as_ref() else {
             return;
         };
-        let Some(e) = known_key(&self.event_keys, key) else {
-            return;
-        };
-        match terminator.and_then(|t| known_key(&self.event_keys, t)) {
-            None => trie.prefetch(p.node, e),
-            Some(t) => {
-                if let Some(child) = trie.get(p.node, e) {
-                    trie.prefetch(child, t);
-                }
-            }
+        if let Some(e) = known_key(&self.event_keys, key) {
+            trie.prefetch(p.node, e);
         }
     }
 
