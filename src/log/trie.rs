@@ -547,36 +547,52 @@ fn event_columns(e: &Event) -> (u8, [u32; 4]) {
 }
 
 /// The trie section's raw bytes ([`PathTrie::encode`]) of `parents` and each node's
-/// [`event_columns`], every column written in parallel chunks.
-fn encode_columns(parents: &[u32], columns: impl Fn(usize) -> (u8, [u32; 4]) + Sync) -> Vec<u8> {
-    const STEP: usize = 1 << 14;
-    let n = parents.len();
-    let mut out = vec![0u8; n * 21];
-    let (parent_col, rest) = out.split_at_mut(n * 4);
-    let (kinds, slots) = rest.split_at_mut(n);
-    parent_col
-        .par_chunks_mut(4 * STEP)
-        .zip(parents.par_chunks(STEP))
-        .for_each(|(o, p)| {
-            for (o, &p) in o.chunks_exact_mut(4).zip(p) {
-                o.copy_from_slice(&p.to_le_bytes());
-            }
-        });
-    kinds.par_chunks_mut(STEP).enumerate().for_each(|(c, o)| {
-        for (j, o) in o.iter_mut().enumerate() {
-            *o = columns(c * STEP + j).0;
+/// [`event_columns`], handed to `emit` in order a piece at a time (at most 64 KiB each; on
+/// little-endian machines the parents column as it is in memory). Stops at `emit`'s first
+/// error.
+fn emit_columns<E>(
+    parents: &[u32],
+    columns: impl Fn(usize) -> (u8, [u32; 4]),
+    mut emit: impl FnMut(&[u8]) -> Result<(), E>,
+) -> Result<(), E> {
+    const PIECE: usize = 1 << 16;
+    let mut buf: Vec<u8> = Vec::with_capacity(PIECE);
+    for c in parents.chunks(PIECE / 4) {
+        if cfg!(target_endian = "little") {
+            emit(bytemuck::cast_slice(c))?;
+        } else {
+            buf.clear();
+            buf.extend(c.iter().flat_map(|p| p.to_le_bytes()));
+            emit(&buf)?;
         }
-    });
+    }
+    let n = parents.len();
+    for start in (0..n).step_by(PIECE) {
+        buf.clear();
+        buf.extend((start..(start + PIECE).min(n)).map(|i| columns(i).0));
+        emit(&buf)?;
+    }
     // The four label columns, one after the other.
-    slots
-        .par_chunks_mut(4 * STEP)
-        .enumerate()
-        .for_each(|(c, o)| {
-            for (j, o) in o.chunks_exact_mut(4).enumerate() {
-                let at = c * STEP + j;
-                o.copy_from_slice(&columns(at % n).1[at / n].to_le_bytes());
-            }
-        });
+    for slot in 0..4 {
+        for start in (0..n).step_by(PIECE / 4) {
+            buf.clear();
+            buf.extend(
+                (start..(start + PIECE / 4).min(n)).flat_map(|i| columns(i).1[slot].to_le_bytes()),
+            );
+            emit(&buf)?;
+        }
+    }
+    Ok(())
+}
+
+/// [`emit_columns`] into one buffer.
+fn encode_columns(parents: &[u32], columns: impl Fn(usize) -> (u8, [u32; 4])) -> Vec<u8> {
+    let mut out = Vec::with_capacity(parents.len() * 21);
+    emit_columns(parents, columns, |b| {
+        out.extend_from_slice(b);
+        Ok::<(), std::convert::Infallible>(())
+    })
+    .unwrap_or_else(|never| match never {});
     out
 }
 
@@ -760,61 +776,28 @@ impl FinishedTrie {
         EventString(out)
     }
 
-    /// The same bytes as [`PathTrie::encode`] of [`FinishedTrie::into_trie`], from
-    /// per-event column values.
-    pub fn encode(&self) -> Vec<u8> {
+    /// Each node's [`event_columns`], from the distinct events' (computed once).
+    fn columns(&self) -> impl Fn(usize) -> (u8, [u32; 4]) + '_ {
         let per_event: Vec<(u8, [u32; 4])> = self.events.iter().map(event_columns).collect();
-        let ranks = &self.ranks;
-        encode_columns(&self.parents, |i| {
-            per_event
-                .get(ranks[i] as usize)
-                .copied()
-                .unwrap_or(ROOT_COLUMNS)
-        })
-    }
-
-    /// The bytes of [`FinishedTrie::encode`], handed to `emit` in order a piece at a time
-    /// (at most 64 KiB each, the parents column as it is in memory on little-endian
-    /// machines), so a writer can checksum and write the section without holding it all.
-    /// Stops at `emit`'s first error.
-    pub fn emit_encoded<E>(&self, mut emit: impl FnMut(&[u8]) -> Result<(), E>) -> Result<(), E> {
-        const PIECE: usize = 1 << 16;
-        let per_event: Vec<(u8, [u32; 4])> = self.events.iter().map(event_columns).collect();
-        let columns = |i: usize| {
+        move |i| {
             per_event
                 .get(self.ranks[i] as usize)
                 .copied()
                 .unwrap_or(ROOT_COLUMNS)
-        };
-        let mut buf: Vec<u8> = Vec::with_capacity(PIECE);
-        if cfg!(target_endian = "little") {
-            for c in self.parents.chunks(PIECE / 4) {
-                emit(bytemuck::cast_slice(c))?;
-            }
-        } else {
-            for c in self.parents.chunks(PIECE / 4) {
-                buf.clear();
-                buf.extend(c.iter().flat_map(|p| p.to_le_bytes()));
-                emit(&buf)?;
-            }
         }
-        let n = self.parents.len();
-        for start in (0..n).step_by(PIECE) {
-            buf.clear();
-            buf.extend((start..(start + PIECE).min(n)).map(|i| columns(i).0));
-            emit(&buf)?;
-        }
-        for slot in 0..4 {
-            for start in (0..n).step_by(PIECE / 4) {
-                buf.clear();
-                buf.extend(
-                    (start..(start + PIECE / 4).min(n))
-                        .flat_map(|i| columns(i).1[slot].to_le_bytes()),
-                );
-                emit(&buf)?;
-            }
-        }
-        Ok(())
+    }
+
+    /// The same bytes as [`PathTrie::encode`] of [`FinishedTrie::into_trie`], from
+    /// per-event column values.
+    pub fn encode(&self) -> Vec<u8> {
+        encode_columns(&self.parents, self.columns())
+    }
+
+    /// The bytes of [`FinishedTrie::encode`], handed to `emit` in order a piece at a time
+    /// (at most 64 KiB each), so a writer can checksum and write the section without
+    /// holding it all. Stops at `emit`'s first error.
+    pub fn emit_encoded<E>(&self, emit: impl FnMut(&[u8]) -> Result<(), E>) -> Result<(), E> {
+        emit_columns(&self.parents, self.columns(), emit)
     }
 
     /// The finished trie as a [`PathTrie`].
