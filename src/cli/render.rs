@@ -154,14 +154,7 @@ struct LogJson {
     bytes_per_entry: f64,
     /// Seconds of the log's finish by phase (they add up to `log_finish_seconds`, but for
     /// the few microseconds around them).
-    finish_phases: FinishPhasesJson,
-}
-
-#[derive(Serialize)]
-struct FinishPhasesJson {
-    trie: f64,
-    write: f64,
-    sync: f64,
+    finish_phases: pathlog::log::FinishTimes,
 }
 
 #[derive(Serialize)]
@@ -498,11 +491,7 @@ pub fn run_render(a: RenderArgs) -> Result<(), Failure> {
                 distinct_paths: l.header.counts.distinct_paths,
                 trie_nodes: l.header.counts.trie_nodes,
                 bytes_per_entry: l.file_len as f64 / l.header.counts.entries.max(1) as f64,
-                finish_phases: FinishPhasesJson {
-                    trie: l.times.trie,
-                    write: l.times.write,
-                    sync: l.times.sync,
-                },
+                finish_phases: l.times,
             }),
             beauty: a.beauty.clone(),
             reference_layers: r.reference_names.clone(),

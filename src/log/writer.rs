@@ -207,7 +207,7 @@ pub struct LogSummary {
 }
 
 /// The phases of [`LogWriter::finish`], in seconds of wall time; they add up to its whole.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct FinishTimes {
     /// Renumbering the trie (while the spill is read back) and checking its events.
     pub trie: f64,
