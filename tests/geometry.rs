@@ -740,3 +740,61 @@ fn surfaces_closer_than_the_bvh_epsilon_are_hit() {
     assert!(g.occluded(o, d, 0.0, 1.0));
     assert!(!g.occluded(o, d, 0.0, 4e-5 / d.x));
 }
+
+#[test]
+fn shapes_beyond_the_traceable_range_are_errors_naming_the_shape() {
+    use pathlog::trace::geometry::MAX_COORDINATE;
+    // Just inside the limit builds; a box beyond it (which made obvhs's build index out of
+    // bounds at ~1e19) or a non-finite one is an error at the shape's line.
+    let inside = Mat4::from_scale(Vec3::splat(0.5 * MAX_COORDINATE));
+    assert!(Geometry::build(&scene(vec![shape(ShapeKind::Rectangle, inside, false)])).is_ok());
+    let cases = [
+        (
+            ShapeKind::Rectangle,
+            Mat4::from_scale(Vec3::splat(1e20)),
+            "reaches 1e20",
+        ),
+        (
+            ShapeKind::Cube,
+            Mat4::from_translation(Vec3::new(0.0, 2e16, 0.0)),
+            "beyond ±1e16",
+        ),
+        (
+            ShapeKind::Sphere {
+                center: Vec3::ZERO,
+                radius: 1e20,
+            },
+            Mat4::IDENTITY,
+            "not finite",
+        ),
+        (
+            ShapeKind::Disk,
+            Mat4::from_scale(Vec3::splat(f32::INFINITY)),
+            "not finite",
+        ),
+    ];
+    for (kind, m, want) in cases {
+        let err = match Geometry::build(&scene(vec![shape(kind.clone(), m, false)])) {
+            Ok(_) => panic!("{kind:?} with {m} should be refused"),
+            Err(e) => e,
+        };
+        assert_eq!((err.line, err.column), (12, 5), "{err}");
+        assert!(err.message.contains(want), "{kind:?}: {err}");
+    }
+    // Mesh vertices: one beyond the limit, and one that its transform makes NaN (inf − inf;
+    // a NaN vanishes from a min/max box, so it is checked on its own).
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("geometry-extent");
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("big.obj");
+    std::fs::write(&path, "v 1e38 1e38 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    let mixing = Mat4::from_cols_array(&[
+        10.0, 0.0, 0.0, 0.0, -10.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+    ]);
+    for (m, want) in [(Mat4::IDENTITY, "reaches 1e38"), (mixing, "not finite")] {
+        let obj = ShapeKind::Obj { path: path.clone() };
+        match Geometry::build(&scene(vec![shape(obj, m, false)])) {
+            Ok(_) => panic!("the mesh with {m} should be refused"),
+            Err(e) => assert!(e.message.contains(want), "{e}"),
+        }
+    }
+}

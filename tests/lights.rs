@@ -187,3 +187,36 @@ fn point_and_constant_lights() {
     assert_eq!(e.ty, pathlog::event::EventType::Light);
     assert_eq!(w.alphabet.light_name(e.light.unwrap()), "bulb");
 }
+
+#[test]
+fn emitters_too_small_for_f32_are_never_sampled() {
+    // Radius 1e-30: 4πr² is 0 in f32 (density 0); 1e-23: a subnormal area whose inverse
+    // overflows (density ∞). Either made next-event estimation NaN (a user's whole image);
+    // they emit no power, so NEE must not return them, and the 0.3-radius light still works.
+    let p = scene(
+        "tiny.xml",
+        r#"<shape type="sphere" id="zero"><point name="center" x="0" y="0" z="1"/><float name="radius" value="1e-30"/><emitter type="area"/></shape>
+           <shape type="sphere" id="subnormal"><point name="center" x="0" y="1" z="1"/><float name="radius" value="1e-23"/><emitter type="area"/></shape>
+           <shape type="sphere" id="bulb"><point name="center" x="0" y="0" z="3"/><float name="radius" value="0.3"/><emitter type="area"/></shape>"#,
+    );
+    let w = world(&p);
+    assert_eq!(w.lights.len(), 3);
+    let mut rng = Rng(5);
+    let mut found = [0usize; 3];
+    for _ in 0..30_000 {
+        let u = (rng.next(), (rng.next(), rng.next()), rng.next());
+        if let Some((l, s)) = w.sample_light(Vec3::ZERO, u.0, u.1, u.2) {
+            found[l] += 1;
+            assert!(s.pdf > 0.0 && s.pdf.is_finite(), "light {l}: pdf {}", s.pdf);
+            assert!(s.radiance.is_finite() && s.wi.is_finite());
+        }
+    }
+    let tiny = |id: &str| {
+        (0..3)
+            .find(|&l| w.alphabet.light_name(w.light_event(l).light.unwrap()) == id)
+            .unwrap()
+    };
+    assert_eq!(found[tiny("zero")], 0, "{found:?}");
+    assert_eq!(found[tiny("subnormal")], 0, "{found:?}");
+    assert!(found[tiny("bulb")] > 4_000, "{found:?}");
+}

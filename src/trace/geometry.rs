@@ -142,6 +142,41 @@ fn normal_matrix(m: Mat3) -> Mat3 {
     if m.determinant() < 0.0 { -cof } else { cof }
 }
 
+/// The largest world-space coordinate a shape may reach. Beyond about 1e19 a bounding box's
+/// surface area overflows f32 and the BVH build fails; long before that, f32 positions are
+/// too coarse to trace (at 1e16 their spacing is ~1e9).
+pub const MAX_COORDINATE: f32 = 1e16;
+
+/// Checks that `boxes` (one shape's primitives' bounds) are finite and within
+/// [`MAX_COORDINATE`].
+fn check_extent(shape: &ShapeDesc, boxes: &[Aabb]) -> Result<(), SceneError> {
+    let mut reach = 0.0f32;
+    for b in boxes {
+        let (lo, hi) = (Vec3::from(b.min), Vec3::from(b.max));
+        if !lo.is_finite() || !hi.is_finite() {
+            return Err(shape_err(
+                shape,
+                "the shape's world-space position is not finite in f32 (a coordinate, size \
+                 or transform that is infinite or NaN, or beyond ±3.4e38 once transformed)"
+                    .into(),
+            ));
+        }
+        reach = reach
+            .max(lo.abs().max_element())
+            .max(hi.abs().max_element());
+    }
+    if reach > MAX_COORDINATE {
+        return Err(shape_err(
+            shape,
+            format!(
+                "the shape reaches {reach:e} in world space, beyond ±{MAX_COORDINATE:e}, the \
+                 largest coordinate pathlog traces (scale the scene down)"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 fn shape_err(shape: &ShapeDesc, message: String) -> SceneError {
     SceneError {
         file: shape.at.file.clone(),
@@ -207,10 +242,9 @@ impl Geometry {
                         },
                         area,
                     });
-                    aabbs.push(Aabb::new(
-                        (c - Vec3::splat(r)).into(),
-                        (c + Vec3::splat(r)).into(),
-                    ));
+                    let b = Aabb::new((c - Vec3::splat(r)).into(), (c + Vec3::splat(r)).into());
+                    check_extent(shape, &[b])?;
+                    aabbs.push(b);
                     g.prims.push(Prim::Analytic(index as u32));
                     continue;
                 }
@@ -230,7 +264,9 @@ impl Geometry {
                         Vec2::new(ax.y, ay.y).length(),
                         Vec2::new(ax.z, ay.z).length(),
                     );
-                    aabbs.push(Aabb::new((center - half).into(), (center + half).into()));
+                    let b = Aabb::new((center - half).into(), (center + half).into());
+                    check_extent(shape, &[b])?;
+                    aabbs.push(b);
                     g.prims.push(Prim::Analytic(index as u32));
                     continue;
                 }
@@ -248,7 +284,9 @@ impl Geometry {
                 ShapeKind::Obj { path } => load_obj(path, &shape.at)?,
                 ShapeKind::Ply { path } => load_ply(path, &shape.at)?,
             };
+            let start = aabbs.len();
             g.add_mesh(index as u32, &mesh, m, sign, &mut aabbs);
+            check_extent(shape, &aabbs[start..])?;
         }
 
         if !aabbs.is_empty() {
@@ -311,7 +349,14 @@ impl Geometry {
             self.tri_local.push(local as u32);
             let global = self.tri_pos.len() as u32 - 1;
             self.prims.push(Prim::Tri(global));
-            aabbs.push(Aabb::new(a.min(b).min(c).into(), a.max(b).max(c).into()));
+            // A NaN vertex would vanish in `min`/`max` (which ignore NaN): it poisons the box
+            // instead, for `check_extent`.
+            let finite = a.is_finite() && b.is_finite() && c.is_finite();
+            let nan = if finite { 0.0 } else { f32::NAN };
+            aabbs.push(Aabb::new(
+                (a.min(b).min(c) + nan).into(),
+                (a.max(b).max(c) + nan).into(),
+            ));
         }
         self.shapes.push(ShapeInfo {
             geom: ShapeGeom::Mesh { first_tri, cdf },

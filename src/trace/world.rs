@@ -352,11 +352,18 @@ impl World {
                 if cos <= 0.0 {
                     return None;
                 }
+                let pdf = ss.pdf_area * d2 / cos * sel;
+                // A shape of zero area (or too small for f32: its 1/area overflows) emits no
+                // power; its density is 0 or infinite, and either would make the estimate
+                // NaN or 0.
+                if !(pdf > 0.0 && pdf.is_finite() && cos.is_finite()) {
+                    return None;
+                }
                 LightSample {
                     wi,
                     dist,
                     radiance: *radiance,
-                    pdf: ss.pdf_area * d2 / cos * sel,
+                    pdf,
                     delta: false,
                 }
             }
