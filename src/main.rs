@@ -131,10 +131,13 @@ Mitsuba's -D does. The render is deterministic for a seed, whatever --threads is
 --reference-lpe accumulates expressions during the render, as an in-render LPE \
 accumulator would (DFA stepped per vertex); they are written as extra layers `name.R/G/B` \
 of the beauty EXR and are the oracle that `pathlog eval` is checked against.\n\n\
-Ctrl-C stops the render; nothing is written (the partial log is removed).",
+Outputs are checked before rendering: the scene file, the log, its index and the EXR must \
+be different files, and --reference-lpe needs --beauty (its layers go there).\n\n\
+Ctrl-C (or SIGTERM, SIGHUP) stops the render, or the log's finish; nothing is written (the \
+partial log is removed).",
         after_help = "Examples:\n  pathlog render fixtures/cbox.xml --out cbox.plog --beauty cbox.exr --spp 64\n  \
 pathlog render fixtures/cbox.xml --no-log --beauty cbox.exr --max-depth 2\n  \
-pathlog render fixtures/cbox.xml --out cbox.plog --reference-lpe 'C<RD>L=direct' --reference-lpe gi\n\n\
+pathlog render fixtures/cbox.xml --out cbox.plog --beauty cbox.exr --reference-lpe 'C<RD>L=direct' --reference-lpe gi\n\n\
 Exit status: 0 success, 1 render or write failure or interrupted (Ctrl-C), 2 malformed input."
     )]
     Render(cli::render::RenderArgs),
@@ -664,6 +667,7 @@ fn error_kind_name(k: &LogErrorKind) -> &'static str {
         LogErrorKind::Decompress(_) => "decompress",
         LogErrorKind::StaleIndex(_) => "stale_index",
         LogErrorKind::Usage(_) => "usage",
+        LogErrorKind::Cancelled => "cancelled",
     }
 }
 

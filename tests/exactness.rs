@@ -98,7 +98,7 @@ fn check_scene(
     let desc = load_scene(&fixture(scene), &[]).unwrap();
     let world = World::build(&desc, w, h).unwrap();
     let specs = expressions(objects, materials, lights);
-    let set = compile_reference(&world, &specs).unwrap().unwrap();
+    let set = compile_reference(&world, &specs).unwrap().unwrap().set;
     let opts = RenderOptions {
         spp,
         sample_range: (0, spp),

@@ -621,6 +621,9 @@ fn broken_meshes_are_errors_naming_the_file() {
         assert_eq!((e.line, e.column), (12, 5));
         assert!(e.message.contains(name), "{name}: {}", e.message);
         assert!(e.message.contains(detail), "{name}: {}", e.message);
+        // One line, the mesh line named once (ply-rs adds its own "Line N:" and a dump).
+        assert!(!e.message.contains('\n'), "{name}: {}", e.message);
+        assert!(!e.message.contains("Line "), "{name}: {}", e.message);
     }
     // Missing file.
     let e = load_obj(&mesh_path("does_not_exist.obj"), &at()).unwrap_err();

@@ -220,3 +220,20 @@ fn emitters_too_small_for_f32_are_never_sampled() {
     assert_eq!(found[tiny("subnormal")], 0, "{found:?}");
     assert!(found[tiny("bulb")] > 4_000, "{found:?}");
 }
+
+#[test]
+fn a_degenerate_camera_transform_is_an_error_at_the_sensor() {
+    let p = scene("cam.xml", "");
+    let mut desc = load_scene(&p, &[]).unwrap();
+    assert!(World::build(&desc, 8, 8).is_ok());
+    for m in [
+        glam::Mat4::from_scale(Vec3::ZERO),
+        glam::Mat4::from_scale(Vec3::splat(1e30)),
+        glam::Mat4::from_cols(glam::Vec4::X, glam::Vec4::X, glam::Vec4::Z, glam::Vec4::W),
+    ] {
+        desc.sensor.to_world = m;
+        let e = World::build(&desc, 8, 8).err().expect("refused");
+        assert_eq!(e.line, desc.sensor.at.line, "{e}");
+        assert!(e.message.contains("sensor: to_world is degenerate"), "{e}");
+    }
+}

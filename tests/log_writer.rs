@@ -945,6 +945,26 @@ fn a_killed_writer_leaves_no_file_under_the_final_name() {
     assert_eq!(log.header.counts.blocks, 12);
 }
 
+/// A finish asked to stop (a Ctrl-C during it) returns `Cancelled` and leaves no file at all.
+#[test]
+fn a_cancelled_finish_leaves_nothing() {
+    let dir = TempDir::new("cancel");
+    let path = dir.path("c.plog");
+    let (w, h) = (16u32, 40u32);
+    let writer =
+        LogWriter::create(&path, info(w, h), &test_alphabet(), Default::default()).unwrap();
+    for y in 0..h {
+        writer
+            .submit(one_block(&writer, y * w..(y + 1) * w))
+            .unwrap();
+    }
+    let cancel = std::sync::atomic::AtomicBool::new(true);
+    let err = writer.finish_or_cancel(&cancel).unwrap_err();
+    assert_eq!(err.kind, LogErrorKind::Cancelled, "{err}");
+    assert!(err.to_string().contains("c.plog"), "{err}");
+    assert_eq!(dir.names(), Vec::<String>::new());
+}
+
 /// 200 blocks: each submit appends to the spill file (the writer keeps only a few numbers
 /// per block), and the final file holds all 200.
 #[test]

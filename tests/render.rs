@@ -68,7 +68,7 @@ impl<'a> Job<'a> {
                 lights: None,
             })
             .collect();
-        let set = compile_reference(&world, &specs).unwrap();
+        let set = compile_reference(&world, &specs).unwrap().map(|c| c.set);
         let opts = RenderOptions {
             spp: self.spp,
             sample_range: self.range.unwrap_or((0, self.spp)),

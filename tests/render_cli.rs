@@ -142,10 +142,33 @@ fn render_option_errors_exit_2_with_a_message() {
             vec![
                 scene.clone(),
                 "--no-log".into(),
+                "--beauty".into(),
+                d.join("b.exr").display().to_string(),
                 "--reference-lpe".into(),
                 "C<RX>L".into(),
             ],
-            "--reference-lpe",
+            "--reference-lpe C<RX>L",
+        ),
+        (
+            vec![
+                scene.clone(),
+                "--no-log".into(),
+                "--beauty".into(),
+                d.join("b.exr").display().to_string(),
+                "--reference-lpe".into(),
+                "indirect_object".into(),
+            ],
+            "preset `indirect_object` takes one object label, but 0 were given",
+        ),
+        (
+            vec![
+                scene.clone(),
+                "--out".into(),
+                d.join("z.plog").display().to_string(),
+                "--zstd".into(),
+                "100".into(),
+            ],
+            "--zstd 100: the level must be in",
         ),
         (
             vec![
@@ -182,6 +205,26 @@ fn a_broken_scene_names_file_and_line() {
     assert_eq!(out.status.code(), Some(2));
     let err = text(&out.stderr);
     assert!(err.contains("bad.xml:"), "{err}");
+    // A bsdf the tracer refuses: its location once, then what is wrong.
+    let scene = d.join("twosided.xml");
+    std::fs::write(
+        &scene,
+        "<scene version=\"3.0.0\">\n  <sensor type=\"perspective\"/>\n  <bsdf type=\"twosided\" id=\"a\"><bsdf type=\"dielectric\"/></bsdf>\n  <shape type=\"rectangle\"><ref id=\"a\"/></shape>\n</scene>\n",
+    )
+    .unwrap();
+    let out = pathlog(&["render", scene.to_str().unwrap(), "--no-log"]);
+    let err = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("error:"))
+        .unwrap_or_default();
+    assert_eq!(line.matches("twosided.xml:").count(), 1, "{err}");
+    assert!(line.contains("twosided.xml:3:"), "{err}");
+    assert!(
+        err.contains("bsdf \"a\": twosided around a transmissive"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -273,4 +316,235 @@ fn render_builds_the_index_that_eval_uses() {
     ]);
     assert!(out.status.success(), "{}", text(&out.stderr));
     assert!(log2.exists() && !d.join("c2.plog.pidx").exists());
+}
+
+#[test]
+fn outputs_that_would_be_lost_or_destroy_an_input_are_refused_before_rendering() {
+    let d = dir("outputs");
+    let scene = d.join("scene.xml");
+    std::fs::copy(fixture("cbox.xml"), &scene).unwrap();
+    let original = std::fs::read(&scene).unwrap();
+    let p = |name: &str| d.join(name).display().to_string();
+    let s = scene.display().to_string();
+    let small = ["--width", "8", "--height", "8", "--spp", "1"];
+    let cases: Vec<(Vec<String>, String)> = vec![
+        (
+            vec![s.clone(), "-o".into(), s.clone()],
+            "the log (--out)".into(),
+        ),
+        (
+            vec![
+                s.clone(),
+                "-o".into(),
+                p("a.plog"),
+                "--beauty".into(),
+                p("a.plog.pidx"),
+            ],
+            "the beauty EXR (--beauty) and the log's index are one file".into(),
+        ),
+        (
+            vec![
+                s.clone(),
+                "-o".into(),
+                p("a.plog"),
+                "--beauty".into(),
+                format!("{}/../outputs/a.plog", d.display()),
+            ],
+            "the beauty EXR (--beauty) and the log (--out) are one file".into(),
+        ),
+        (
+            vec![s.clone(), "--no-log".into(), "--beauty".into(), s.clone()],
+            "is the scene file".into(),
+        ),
+        (
+            vec![
+                s.clone(),
+                "--no-log".into(),
+                "--beauty".into(),
+                p("missing/b.exr"),
+            ],
+            "the folder".into(),
+        ),
+        (
+            vec![
+                s.clone(),
+                "--no-log".into(),
+                "--beauty".into(),
+                d.display().to_string(),
+            ],
+            "is a folder".into(),
+        ),
+        (
+            vec![
+                s.clone(),
+                "--no-log".into(),
+                "--reference-lpe".into(),
+                "gi".into(),
+            ],
+            "give --beauty FILE".into(),
+        ),
+    ];
+    for (args, want) in cases {
+        let mut a = vec!["render".to_string()];
+        a.extend(args);
+        a.extend(small.iter().map(|x| x.to_string()));
+        let refs: Vec<&str> = a.iter().map(String::as_str).collect();
+        let out = pathlog(&refs);
+        let err = text(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{a:?}: {err}");
+        assert!(err.contains(&want), "{a:?}: {err}");
+        assert_eq!(
+            std::fs::read(&scene).unwrap(),
+            original,
+            "{a:?} changed the scene"
+        );
+        let mut names: Vec<_> = std::fs::read_dir(&d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        names.sort();
+        assert_eq!(names, ["scene.xml"], "{a:?} wrote something");
+    }
+}
+
+#[test]
+fn reference_expressions_get_the_warnings_eval_gives() {
+    let d = dir("reference-warnings");
+    let out = pathlog(&[
+        "render",
+        &fixture("cbox.xml"),
+        "--no-log",
+        "--beauty",
+        &d.join("b.exr").display().to_string(),
+        "--width",
+        "8",
+        "--height",
+        "8",
+        "--spp",
+        "1",
+        "--reference-lpe",
+        "C<RD'whit'>L=typo",
+        "--reference-lpe",
+        "C<RD>=open",
+    ]);
+    let err = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    assert!(
+        err.contains("warning: --reference-lpe: column 5: label `whit` is in no label table")
+            && err.contains("'mwhite'"),
+        "{err}"
+    );
+    assert!(err.contains("`open` can match no complete path"), "{err}");
+}
+
+#[cfg(unix)]
+#[test]
+fn sigterm_stops_a_render_and_leaves_no_file() {
+    let d = dir("sigterm");
+    let log = d.join("t.plog");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pathlog"))
+        .args(["render", &fixture("cbox.xml"), "-o"])
+        .arg(&log)
+        .args([
+            "--width",
+            "64",
+            "--height",
+            "64",
+            "--spp",
+            "100000",
+            "--threads",
+            "1",
+        ])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Once the spill file exists the render (and its signal handler) is under way.
+    let started = std::time::Instant::now();
+    let spill = || {
+        std::fs::read_dir(&d)
+            .unwrap()
+            .any(|e| e.unwrap().file_name().to_string_lossy().contains(".spill-"))
+    };
+    while !spill() {
+        assert!(started.elapsed().as_secs() < 60, "no spill file appeared");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let killed = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let status = child.wait().unwrap();
+    assert_eq!(
+        status.code(),
+        Some(1),
+        "stopped as by Ctrl-C, not killed: {status:?}"
+    );
+    let left: Vec<_> = std::fs::read_dir(&d)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+}
+
+#[cfg(unix)]
+#[test]
+fn json_names_a_path_that_is_not_utf8() {
+    use std::os::unix::ffi::OsStrExt;
+    let d = dir("non-utf8");
+    let log = d.join(std::ffi::OsStr::from_bytes(b"n\xffx.plog"));
+    let out = Command::new(env!("CARGO_BIN_EXE_pathlog"))
+        .args([
+            "render",
+            &fixture("cbox.xml"),
+            "--width",
+            "4",
+            "--height",
+            "4",
+            "--spp",
+            "1",
+        ])
+        .arg("-o")
+        .arg(&log)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
+    assert!(
+        j["log"]["path"]
+            .as_str()
+            .unwrap()
+            .ends_with("n\u{fffd}x.plog"),
+        "{j}"
+    );
+}
+
+#[test]
+fn no_index_removes_the_index_of_the_log_it_replaces() {
+    let d = dir("stale-index");
+    let log = d.join("a.plog");
+    let l = log.display().to_string();
+    let small = ["--width", "4", "--height", "4", "--spp", "1"];
+    let scene = fixture("cbox.xml");
+    let first: Vec<&str> = ["render", &scene, "-o", &l]
+        .into_iter()
+        .chain(small)
+        .collect();
+    assert!(pathlog(&first).status.success());
+    let pidx = d.join("a.plog.pidx");
+    assert!(pidx.is_file());
+    let mut second = first.clone();
+    second.extend(["--seed", "3", "--no-index"]);
+    let out = pathlog(&second);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(
+        !pidx.exists(),
+        "the first log's index is left beside the second log"
+    );
+    assert!(
+        text(&out.stderr).contains("removed"),
+        "{}",
+        text(&out.stderr)
+    );
 }

@@ -947,3 +947,41 @@ fn doc_snippets_load() {
         }
     }
 }
+
+#[test]
+fn messages_name_the_true_place_and_limit() {
+    // A truncated file: the error is at its end, not at 1:1.
+    let e = load_str(
+        "truncated",
+        "<scene version=\"3.0.0\">\n  <sensor type=\"perspective\">\n    <film type=\"hdrfilm\">\n      <integer name=\"width\" value=\"32\"/",
+    )
+    .unwrap_err();
+    assert_eq!(e.line, 4, "{e}");
+    assert!(e.message.contains("unexpected end"), "{e}");
+    // Integer limits say what the limit is.
+    let e = load_str(
+        "big-spp",
+        "<scene version=\"3.0.0\"><sensor type=\"perspective\"><sampler type=\"independent\"><integer name=\"sample_count\" value=\"5000000000\"/></sampler></sensor></scene>",
+    )
+    .unwrap_err();
+    assert!(e.message.contains("between 1 and 4294967295"), "{e}");
+    // A long chain of includes (none recursive) is refused as too deep, not as recursive.
+    let dir = std::env::temp_dir().join(format!("pathlog-scene-test-{}-chain", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for i in 0..40 {
+        let body = if i < 39 {
+            format!("<include filename=\"c{}.xml\"/>", i + 1)
+        } else {
+            String::new()
+        };
+        std::fs::write(
+            dir.join(format!("c{i}.xml")),
+            format!("<scene version=\"3.0.0\">{body}</scene>"),
+        )
+        .unwrap();
+    }
+    let e = load_scene(&dir.join("c0.xml"), &[]).unwrap_err();
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(e.message.contains("nested more than 32 deep"), "{e}");
+    assert!(!e.message.contains("recursive"), "{e}");
+}

@@ -6,3 +6,24 @@ pub mod eval;
 pub mod index;
 #[cfg(feature = "trace")]
 pub mod render;
+
+/// Whether `a` and `b` name the same file, existing or not: each is resolved through its
+/// folder (symbolic links and `..` included), so `x.plog` and `./dir/../x.plog` are one.
+/// Paths whose folder does not exist are compared as given.
+#[cfg(feature = "trace")]
+pub fn same_file(a: &std::path::Path, b: &std::path::Path) -> bool {
+    fn resolved(p: &std::path::Path) -> std::path::PathBuf {
+        if let Ok(c) = std::fs::canonicalize(p) {
+            return c;
+        }
+        let dir = match p.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => std::path::Path::new("."),
+        };
+        match (std::fs::canonicalize(dir), p.file_name()) {
+            (Ok(d), Some(n)) => d.join(n),
+            _ => p.to_path_buf(),
+        }
+    }
+    resolved(a) == resolved(b)
+}

@@ -78,7 +78,8 @@ pub struct RenderArgs {
     pub no_log: bool,
     /// Do not build the log's path-space index. By default, after writing the log, render
     /// builds LOG.pidx (the default prefix depth; see `pathlog index`), which `pathlog eval`
-    /// then reads: about 1–2 % of the render's time, 1–10 % of the log's size.
+    /// then reads: about 1–2 % of the render's time, 1–10 % of the log's size. With
+    /// --no-index, an index left from an earlier log of the same name is removed.
     #[arg(long, conflicts_with = "no_log")]
     pub no_index: bool,
     /// Accumulate this expression (or preset) during the render into layer `name` of the
@@ -135,16 +136,37 @@ fn add_reference(list: &mut ExprList, arg: &str) -> Result<(), Failure> {
         && text
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | ':' | ',' | '-'));
-    let r = if looks_like_preset && presets::resolve(text).is_ok() {
+    // A known preset name (before any `:arguments`) is a preset, so a wrong argument count
+    // gets the preset's own message rather than an expression's parse error.
+    let base = text.split_once(':').map_or(text, |(n, _)| n).trim();
+    let r = if looks_like_preset && presets::find(base).is_some() {
         list.add_preset(text, name, None)
     } else {
+        // Parsed here too, so a malformed one is reported with its own text.
+        if let Err(e) = pathlog::lpe::parse::parse(text, Dialect::VRay) {
+            return Err(bad_input(format!("--reference-lpe {arg}: {e}")));
+        }
         list.add_expr(text, name, Dialect::VRay, None)
     };
     r.map_err(|e| bad_input(format!("--reference-lpe {arg}: {e}")))
 }
 
+/// A path in JSON as its display text (a path that is not UTF-8 fails serde's own
+/// serialisation, which used to leave `--json` output empty).
+fn lossy<S: serde::Serializer>(p: &Path, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(&p.to_string_lossy())
+}
+
+fn lossy_opt<S: serde::Serializer>(p: &Option<PathBuf>, s: S) -> Result<S::Ok, S::Error> {
+    match p {
+        Some(p) => lossy(p, s),
+        None => s.serialize_none(),
+    }
+}
+
 #[derive(Serialize)]
 struct LogJson {
+    #[serde(serialize_with = "lossy")]
     path: PathBuf,
     bytes: u64,
     entries: u64,
@@ -159,6 +181,7 @@ struct LogJson {
 
 #[derive(Serialize)]
 struct RenderJson {
+    #[serde(serialize_with = "lossy")]
     scene: PathBuf,
     width: u32,
     height: u32,
@@ -177,6 +200,7 @@ struct RenderJson {
     contributions: u64,
     mean: [f64; 3],
     log: Option<LogJson>,
+    #[serde(serialize_with = "lossy_opt")]
     beauty: Option<PathBuf>,
     reference_layers: Vec<String>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -185,6 +209,7 @@ struct RenderJson {
 
 #[derive(Serialize)]
 struct IndexJson {
+    #[serde(serialize_with = "lossy")]
     path: PathBuf,
     bytes: u64,
     depth: u32,
@@ -214,12 +239,49 @@ fn build_log_index(log: &std::path::Path) -> Result<IndexJson, Failure> {
 }
 
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+/// The log being written, for the second signal's clean-up.
+static LOG_PATH: std::sync::Mutex<Option<PathBuf>> = std::sync::Mutex::new(None);
 
-fn install_ctrlc() {
-    // A second Ctrl-C while stopping exits at once (the temporary log is never under the
-    // final name, so nothing claims to be complete).
+/// Removes this process's temporary files of the log `log` (the writer's `<log>.tmp-<pid>-n`
+/// and `<log>.spill-<pid>-n`, the index's `<log>.pidx.tmp-<pid>`).
+fn remove_temporaries(log: &Path) {
+    let (Some(name), pid) = (log.file_name(), std::process::id()) else {
+        return;
+    };
+    let name = name.to_string_lossy();
+    let ours = [
+        format!("{name}.tmp-{pid}-"),
+        format!("{name}.spill-{pid}-"),
+        format!("{name}.pidx.tmp-{pid}"),
+    ];
+    let dir = match log.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let f = e.file_name();
+        let f = f.to_string_lossy();
+        if ours.iter().any(|p| f.starts_with(p.as_str())) {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
+/// Ctrl-C (or SIGTERM, SIGHUP) stops the render at the next tile, or its log's finish at the
+/// next block, and removes the partial log. A second one exits at once, removing the
+/// temporary files first (nothing is ever under the log's name before it is complete).
+fn install_ctrlc(log: Option<&Path>) {
+    *LOG_PATH.lock().unwrap_or_else(|e| e.into_inner()) = log.map(Path::to_path_buf);
     let _ = ctrlc::set_handler(|| {
         if INTERRUPTED.swap(true, Ordering::SeqCst) {
+            if let Ok(g) = LOG_PATH.try_lock()
+                && let Some(p) = g.as_deref()
+            {
+                remove_temporaries(p);
+            }
             std::process::exit(130);
         }
     });
@@ -257,6 +319,66 @@ fn scene_hash(path: &Path) -> String {
     }
 }
 
+/// Refuses, before anything is rendered, outputs that would be lost or would destroy an
+/// input: reference layers without a beauty EXR to hold them, a beauty EXR in a missing
+/// folder or at a folder's path, and any two of the scene file, the log, its index and the
+/// EXR being one file.
+fn check_outputs(a: &RenderArgs) -> Result<(), Failure> {
+    use super::same_file;
+    if !a.reference_lpe.is_empty() && a.beauty.is_none() {
+        return Err(bad_input(
+            "render: --reference-lpe accumulates layers of the beauty EXR: give --beauty FILE"
+                .into(),
+        ));
+    }
+    if let Some(b) = &a.beauty {
+        if b.is_dir() {
+            return Err(bad_input(format!(
+                "render: --beauty {}: is a folder",
+                b.display()
+            )));
+        }
+        let dir = match b.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => Path::new("."),
+        };
+        if !dir.is_dir() {
+            return Err(bad_input(format!(
+                "render: --beauty {}: the folder {} does not exist",
+                b.display(),
+                dir.display()
+            )));
+        }
+    }
+    let mut outputs: Vec<(&str, PathBuf)> = Vec::new();
+    if let Some(o) = &a.out {
+        outputs.push(("the log (--out)", o.clone()));
+        if !a.no_index {
+            outputs.push(("the log's index", pathlog::log::index::sidecar_path(o)));
+        }
+    }
+    if let Some(b) = &a.beauty {
+        outputs.push(("the beauty EXR (--beauty)", b.clone()));
+    }
+    for (i, (what, path)) in outputs.iter().enumerate() {
+        if same_file(path, &a.scene) {
+            return Err(bad_input(format!(
+                "render: {what} {} is the scene file",
+                path.display()
+            )));
+        }
+        for (other, q) in &outputs[..i] {
+            if same_file(path, q) {
+                return Err(bad_input(format!(
+                    "render: {what} and {other} are one file, {}",
+                    path.display()
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// The parts of a render the CLI and the demo share.
 pub struct Rendered {
     pub out: RenderOutput,
@@ -279,6 +401,7 @@ pub fn render_scene(a: &RenderArgs) -> Result<Rendered, Failure> {
             "render: --out and --no-log contradict each other".into(),
         ));
     }
+    check_outputs(a)?;
     let mut desc = load_scene(&a.scene, &a.define).map_err(|e| bad_input(e.to_string()))?;
     for w in &desc.warnings {
         eprintln!("warning: {w}");
@@ -327,9 +450,28 @@ pub fn render_scene(a: &RenderArgs) -> Result<Rendered, Failure> {
         }
         specs
     };
-    let set = compile_reference(&world, &specs)
-        .map_err(|e| bad_input(format!("--reference-lpe: {e}")))?;
+    let set = match compile_reference(&world, &specs)
+        .map_err(|e| bad_input(format!("--reference-lpe: {e}")))?
+    {
+        Some(c) => {
+            for w in &c.warnings {
+                eprintln!("warning: --reference-lpe: {w}");
+            }
+            Some(c.set)
+        }
+        None => None,
+    };
 
+    if let Some(l) = a.zstd {
+        let r = zstd::compression_level_range();
+        if !r.contains(&l) {
+            return Err(bad_input(format!(
+                "render: --zstd {l}: the level must be in {}..={}",
+                r.start(),
+                r.end()
+            )));
+        }
+    }
     let writer_options = WriterOptions {
         mode: match a.log_mode {
             LogModeArg::Aggregated => LogMode::Aggregated,
@@ -380,7 +522,7 @@ pub fn render_scene(a: &RenderArgs) -> Result<Rendered, Failure> {
         log: a.out.clone().map(|p| (p, writer_options)),
         info,
     };
-    install_ctrlc();
+    install_ctrlc(a.out.as_deref());
     let total = u64::from(width) * u64::from(height) * u64::from(range.1 - range.0);
     let bar = progress_bar(total, a.json);
     let out = render(
@@ -392,6 +534,24 @@ pub fn render_scene(a: &RenderArgs) -> Result<Rendered, Failure> {
     );
     bar.finish_and_clear();
     let out = match out {
+        Ok(o) if INTERRUPTED.load(Ordering::SeqCst) => {
+            // Stopped too late to stop the log (its rename had begun): it is complete, and
+            // kept; the rest is not written.
+            let kept = o
+                .log
+                .as_ref()
+                .map(|l| {
+                    format!(
+                        ": the log {} was already complete and is kept",
+                        l.path.display()
+                    )
+                })
+                .unwrap_or_default();
+            return Err(Failure {
+                message: format!("interrupted{kept}; nothing else was written"),
+                bad_input: false,
+            });
+        }
         Ok(o) => o,
         Err(RenderError::Cancelled) => {
             return Err(Failure {
@@ -457,6 +617,17 @@ pub fn run_render(a: RenderArgs) -> Result<(), Failure> {
     let o = &r.out;
     let index = match (&o.log, a.no_index) {
         (Some(l), false) => Some(build_log_index(&l.path)?),
+        (Some(l), true) => {
+            // An index left from an earlier log of this name describes another log.
+            let old = pathlog::log::index::sidecar_path(&l.path);
+            if old.is_file() && std::fs::remove_file(&old).is_ok() {
+                eprintln!(
+                    "note: removed {}, the index of the log this one replaced",
+                    old.display()
+                );
+            }
+            None
+        }
         _ => None,
     };
     let m = mean(&o.beauty);
@@ -497,7 +668,7 @@ pub fn run_render(a: RenderArgs) -> Result<(), Failure> {
             reference_layers: r.reference_names.clone(),
             index,
         };
-        println!("{}", serde_json::to_string(&j).unwrap_or_default());
+        println!("{}", serde_json::to_string(&j).expect("serialisable"));
         return Ok(());
     }
     println!(

@@ -29,6 +29,9 @@ pub enum LogErrorKind {
     StaleIndex(String),
     /// A writer was used wrongly (e.g. an event with a label id outside the tables).
     Usage(String),
+    /// [`LogWriter::finish_or_cancel`](crate::log::LogWriter::finish_or_cancel) was asked
+    /// to stop: nothing was written under the log's name.
+    Cancelled,
 }
 
 /// An error with its location: the block (if any) and the byte offset in the file.
@@ -108,6 +111,7 @@ impl fmt::Display for LogErrorKind {
             LogErrorKind::Decompress(m) => write!(f, "decompression failed: {m}"),
             LogErrorKind::StaleIndex(m) => write!(f, "stale index: {m}"),
             LogErrorKind::Usage(m) => write!(f, "{m}"),
+            LogErrorKind::Cancelled => write!(f, "finishing the log was cancelled"),
         }
     }
 }

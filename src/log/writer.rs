@@ -136,7 +136,7 @@ use std::fs::{self, File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::ops::Range;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::{Condvar, Mutex, MutexGuard, OnceLock};
 use std::time::Instant;
 
@@ -147,7 +147,7 @@ use crate::log::block::{
     BlockBuilder, BlockView, ColumnScratch, Columns, SEGMENTS, SegmentSizes, ValueCounts,
     encode_columns,
 };
-use crate::log::error::LogError;
+use crate::log::error::{LogError, LogErrorKind};
 use crate::log::format::{
     ALIGN, BlockCodec, BlockIndexEntry, ColourCodec, FRAME_LEN, Footer, LabelTables, LogCounts,
     LogHeader, LogMode, MAGIC, RenderInfo, SECTION_HEADER, SECTION_INDEX, SECTION_TRIE,
@@ -1019,8 +1019,19 @@ impl LogWriter {
     /// or one path has two handles' ids in a pixel; if nodes are not reachable from the root;
     /// the first I/O error. Either way the temporary files are removed and nothing appears
     /// under `path`.
-    pub fn finish(mut self) -> Result<LogSummary, LogError> {
-        let summary = self.write_final()?;
+    pub fn finish(self) -> Result<LogSummary, LogError> {
+        self.finish_or_cancel(&AtomicBool::new(false))
+    }
+
+    /// [`finish`](LogWriter::finish), stopping as soon as it sees `cancel` set (checked
+    /// between blocks and before the rename; a Ctrl-C handler sets it): then it returns a
+    /// [`LogErrorKind::Cancelled`](crate::log::LogErrorKind::Cancelled) error and, as on
+    /// any error, removes its temporary files, leaving nothing under `path`.
+    ///
+    /// # Errors
+    /// As [`finish`](LogWriter::finish), and `Cancelled`.
+    pub fn finish_or_cancel(mut self, cancel: &AtomicBool) -> Result<LogSummary, LogError> {
+        let summary = self.write_final(cancel)?;
         self.finished = true;
         Ok(summary)
     }
@@ -1040,7 +1051,13 @@ impl LogWriter {
         drop(self);
     }
 
-    fn write_final(&mut self) -> Result<LogSummary, LogError> {
+    fn write_final(&mut self, cancel: &AtomicBool) -> Result<LogSummary, LogError> {
+        let cancelled = || {
+            cancel.load(Ordering::Relaxed).then(|| {
+                LogError::new(LogErrorKind::Cancelled, 0)
+                    .with_path(self.final_path.display().to_string())
+            })
+        };
         let start = Instant::now();
         let mut spill = std::mem::take(&mut *lock(&self.spill));
         if let Some(e) = spill.failed.take() {
@@ -1097,6 +1114,9 @@ impl LogWriter {
             .with_path(self.final_path.display().to_string()));
         }
         self.check_trie(&trie)?;
+        if let Some(e) = cancelled() {
+            return Err(e);
+        }
         let trie_done = Instant::now();
         let (views, orders) = prepared.map_err(|e| e.with_path(spill_shown.clone()))?;
         let n_out_blocks: u64 = clusters.iter().map(|c| c.out_blocks()).sum();
@@ -1253,6 +1273,12 @@ impl LogWriter {
                 let (j, (ci, range, entries)) = {
                     let mut st = lock(&stream);
                     loop {
+                        if st.failed.is_none()
+                            && let Some(e) = cancelled()
+                        {
+                            st.failed = Some(e);
+                            turn.notify_all();
+                        }
                         if st.failed.is_some() || st.next_take >= plan.len() {
                             return;
                         }
@@ -1339,7 +1365,10 @@ impl LogWriter {
         debug_assert_eq!(file_len, footer.file_len);
         let written = Instant::now();
 
-        // (3) Durably in place under the final name.
+        // (3) Durably in place under the final name (the last moment to cancel).
+        if let Some(e) = cancelled() {
+            return Err(e);
+        }
         let pos = out.pos;
         let file = out
             .w

@@ -294,9 +294,19 @@ pub fn load_ply(path: &Path, at: &SrcLoc) -> Result<TriMesh, SceneError> {
         std::fs::File::open(path).map_err(|e| err(at, format!("cannot read {name}: {e}")))?;
     let ply = Parser::<DefaultElement>::new()
         .read_ply(&mut file)
-        .map_err(|e| match e.line() {
-            Some(line) => err(at, format!("{name}: line {line}: {e}")),
-            None => err(at, format!("{name}: {e}")),
+        .map_err(|e| {
+            // ply-rs's text may start with its own "Line N: " and go on with a debug dump
+            // of the parser's state on further lines: one line, one "line N".
+            let text = e.to_string();
+            let first = text.lines().next().unwrap_or_default().trim();
+            match e.line() {
+                Some(line) => {
+                    let own = format!("Line {line}: ");
+                    let msg = first.strip_prefix(own.as_str()).unwrap_or(first);
+                    err(at, format!("{name}: line {line}: {msg}"))
+                }
+                None => err(at, format!("{name}: {first}")),
+            }
         })?;
 
     let empty = Vec::new();

@@ -398,7 +398,13 @@ pub fn render(
     let finish_start = Instant::now();
     let log = match writer {
         // In the render's pool: the writer encodes the final blocks in parallel.
-        Some(w) => Some(pool.install(|| w.finish())?),
+        Some(w) => match pool.install(|| w.finish_or_cancel(cancel)) {
+            Ok(s) => Some(s),
+            Err(e) if e.kind == crate::log::LogErrorKind::Cancelled => {
+                return Err(RenderError::Cancelled);
+            }
+            Err(e) => return Err(e.into()),
+        },
         None => None,
     };
     let log_finish_seconds = if log.is_some() {
@@ -419,18 +425,19 @@ pub fn render(
     })
 }
 
-/// Compiles the reference expressions against the world's alphabet.
+/// Compiles the reference expressions against the world's alphabet, with the warnings
+/// `eval` would give for them (unknown labels, expressions that can match no path).
 pub fn compile_reference(
     world: &World,
     specs: &[LpeSpec],
-) -> Result<Option<LpeSet>, crate::lpe::CompileError> {
+) -> Result<Option<crate::lpe::set::Compiled>, crate::lpe::CompileError> {
     if specs.is_empty() {
         return Ok(None);
     }
-    let c = LpeSet::compile(
+    LpeSet::compile(
         specs,
         &world.alphabet,
         &crate::lpe::CompileOptions::default(),
-    )?;
-    Ok(Some(c.set))
+    )
+    .map(Some)
 }

@@ -34,6 +34,9 @@ use std::path::{Path, PathBuf};
 
 use glam::{DMat4, DVec3, Mat4, Vec3};
 
+/// Deepest chain of `include`s (each file including the next) a scene may have.
+const MAX_INCLUDE_DEPTH: usize = 32;
+
 /// Where an element starts in a scene file.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SrcLoc {
@@ -631,10 +634,20 @@ impl Loader {
         })?;
         let doc = roxmltree::Document::parse(&text).map_err(|e| {
             let p = e.pos();
+            // roxmltree puts the end of a truncated file at 1:1: name the file's end.
+            let (line, column) = if matches!(e, roxmltree::Error::UnexpectedEndOfStream) {
+                let last = text.rsplit('\n').next().unwrap_or_default();
+                (
+                    text.matches('\n').count() as u32 + 1,
+                    last.chars().count() as u32 + 1,
+                )
+            } else {
+                (p.row, p.col)
+            };
             SceneError {
                 file: path.to_path_buf(),
-                line: p.row,
-                column: p.col,
+                line,
+                column,
                 message: format!("XML syntax error: {e}"),
             }
         })?;
@@ -700,10 +713,19 @@ impl Loader {
                         ),
                     )
                 })?;
-                if self.include_stack.contains(&canonical) || self.include_stack.len() > 32 {
+                if self.include_stack.contains(&canonical) {
                     return Err(err(
                         &floc,
                         format!("recursive include of \"{file}\" ({})", path.display()),
+                    ));
+                }
+                if self.include_stack.len() > MAX_INCLUDE_DEPTH {
+                    return Err(err(
+                        &floc,
+                        format!(
+                            "includes nested more than {MAX_INCLUDE_DEPTH} deep, at \"{file}\" ({})",
+                            path.display()
+                        ),
                     ));
                 }
                 let own = cx.path.canonicalize().ok();
@@ -1170,13 +1192,19 @@ impl Loader {
         if max_depth < -1 || max_depth > i32::MAX as i64 {
             return Err(err(
                 &p.at,
-                format!("max_depth must be -1 (unbounded) or ≥ 0, found {max_depth}"),
+                format!(
+                    "max_depth must be -1 (unbounded) or between 0 and {}, found {max_depth}",
+                    i32::MAX
+                ),
             ));
         }
         if rr_depth <= 0 || rr_depth > i32::MAX as i64 {
             return Err(err(
                 &p.at,
-                format!("rr_depth must be > 0, found {rr_depth}"),
+                format!(
+                    "rr_depth must be between 1 and {}, found {rr_depth}",
+                    i32::MAX
+                ),
             ));
         }
         p.no_children()?;
@@ -1393,7 +1421,10 @@ impl Loader {
         }
         let n = p.int("sample_count", 4)?;
         if !(1..=u32::MAX as i64).contains(&n) {
-            return Err(err(&p.at, format!("sample_count must be ≥ 1, found {n}")));
+            return Err(err(
+                &p.at,
+                format!("sample_count must be between 1 and {}, found {n}", u32::MAX),
+            ));
         }
         for name in ["seed", "jitter", "strength"] {
             if let Some(prop) = p.take(name) {

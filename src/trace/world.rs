@@ -2,7 +2,7 @@
 
 use std::f32::consts::PI;
 
-use glam::{Mat4, Vec3};
+use glam::{Mat3, Mat4, Vec3};
 
 use crate::event::{Alphabet, Event, LightId, MaterialId, ObjectId};
 use crate::trace::bsdf::{Bsdf, Diffuse, Lobe};
@@ -156,7 +156,11 @@ impl World {
                 file: e.at.file.clone(),
                 line: e.at.line,
                 column: e.at.column,
-                message: e.to_string(),
+                // The error's own text starts with its location, which SceneError prints.
+                message: format!(
+                    "bsdf \"{}\": {} is not supported by the path tracer",
+                    e.label, e.what
+                ),
             })?;
             bsdfs.push(b);
         }
@@ -243,6 +247,21 @@ impl World {
         } else {
             desc.integrator.max_depth.min(HARD_MAX_DEPTH)
         };
+        // A singular or non-finite camera transform sees nothing (every ray degenerate):
+        // say so rather than render black.
+        let m = Mat3::from_mat4(desc.sensor.to_world);
+        let det = m.determinant();
+        if !desc.sensor.to_world.is_finite() || !det.is_finite() || det == 0.0 {
+            return Err(SceneError {
+                file: desc.sensor.at.file.clone(),
+                line: desc.sensor.at.line,
+                column: desc.sensor.at.column,
+                message: format!(
+                    "sensor: to_world is degenerate (its 3×3 part has determinant {det:e}: a \
+                     zero scale or a singular matrix), so the camera would see nothing"
+                ),
+            });
+        }
         Ok(World {
             camera: Camera::new(desc, width, height),
             geometry,
