@@ -384,7 +384,7 @@ fn run_check(a: CheckArgs) -> Result<(), Failure> {
     let spec = LpeSpec {
         name: name.clone(),
         expr: parsed.expr,
-        lights: (!a.expr.lights.is_empty()).then(|| a.expr.lights.clone()),
+        lights: cli::eval::light_select(&a.expr.lights),
     };
     let compiled = LpeSet::compile(&[spec], &alphabet, &CompileOptions::default())
         .map_err(|e| bad_input(e.to_string()))?;
@@ -484,14 +484,15 @@ fn run_translate(a: TranslateArgs) -> Result<(), Failure> {
     let parsed = lpe::parse::parse(&text, dialect)?;
     let mut alphabet = Alphabet::new();
     lpe::add_labels_of(&parsed.expr, &mut alphabet);
-    for l in &a.expr.lights {
+    let lights = cli::eval::light_select(&a.expr.lights);
+    for l in lights.iter().flatten() {
         alphabet.lights.intern(l);
     }
     let tree = lpe::ast::print(&parsed.expr, dialect);
     let spec = LpeSpec {
         name,
         expr: parsed.expr,
-        lights: (!a.expr.lights.is_empty()).then(|| a.expr.lights.clone()),
+        lights,
     };
     let compiled = LpeSet::compile(&[spec], &alphabet, &CompileOptions::default())
         .map_err(|e| bad_input(e.to_string()))?;

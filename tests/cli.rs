@@ -189,3 +189,13 @@ fn hostile_expressions_fail_cleanly() {
         assert!(stderr(&o).contains("error"), "{:.40}", e);
     }
 }
+
+#[test]
+fn check_with_an_empty_light_select_takes_every_light() {
+    for empty in ["", ","] {
+        let o = pathlog(&["check", "--lights", empty, "C.*L", "C<RD><L'key'>"]);
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        assert_eq!(stdout(&o), "match\tC<RD><L'key'>\n", "--lights {empty:?}");
+        assert!(!stderr(&o).contains("no light named"), "{}", stderr(&o));
+    }
+}

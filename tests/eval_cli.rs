@@ -362,6 +362,54 @@ fn strings_lists_sorts_and_filters() {
     assert!(t.contains("4 distinct strings"), "{t}");
 }
 
+#[test]
+fn an_empty_light_select_means_every_light() {
+    let dir = TempDir::new("cli-empty-lights");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    for empty in ["", ","] {
+        let out = dir.path("all.exr");
+        let o = pathlog(&[
+            "eval",
+            s(&log),
+            "--lpe",
+            "C.*L=all",
+            "--lights",
+            empty,
+            "--out",
+            s(&out),
+        ]);
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        assert!(!stderr(&o).contains("no light named"), "{}", stderr(&o));
+        let img = read_exr(&out).unwrap();
+        assert_eq!(img.channels["all.R"], [5.0, 0.25], "--lights {empty:?}");
+        assert_eq!(img.attributes["pathlog.layer.all.lights"], "*");
+        let o = pathlog(&[
+            "strings",
+            s(&log),
+            "--lpe",
+            "C.*L",
+            "--lights",
+            empty,
+            "--json",
+        ]);
+        let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+        assert_eq!(v["matched_strings"], 3, "--lights {empty:?}");
+    }
+    // A trailing comma adds no name.
+    let o = pathlog(&[
+        "strings",
+        s(&log),
+        "--lpe",
+        "C.*L",
+        "--lights",
+        "fill,",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    assert_eq!(v["matched_strings"], 2);
+}
+
 /// Runs `tools/check_exr.py` (pip `OpenEXR`, and `OpenImageIO` when installed) on an EXR
 /// the CLI wrote. Skips when python3 lacks OpenEXR, except under `CI`, where it fails.
 #[test]

@@ -213,7 +213,7 @@ impl OneExpr {
 
     fn list(&self) -> Result<ExprList, Failure> {
         let mut l = ExprList::new();
-        let lights = (!self.lights.is_empty()).then(|| self.lights.clone());
+        let lights = light_select(&self.lights);
         let r = match (&self.lpe, &self.preset) {
             (Some(e), _) => l.add_expr(e, Some("lpe"), self.dialect.into(), lights),
             (None, Some(p)) => l.add_preset(p, None, lights),
@@ -433,9 +433,16 @@ struct LogOutcome {
     write_seconds: f64,
 }
 
+/// The light select given by `--lights`: empty names (`--lights ''`, `--lights ','`) are
+/// dropped, and no name left means every light, as `lights = []` in an LPE file does.
+pub fn light_select(names: &[String]) -> Option<Vec<String>> {
+    let names: Vec<String> = names.iter().filter(|n| !n.is_empty()).cloned().collect();
+    (!names.is_empty()).then_some(names)
+}
+
 pub fn run_eval(a: EvalArgs) -> Result<(), Failure> {
     let dialect: Dialect = a.dialect.into();
-    let lights = (!a.lights.is_empty()).then(|| a.lights.clone());
+    let lights = light_select(&a.lights);
     let mut list = ExprList::new();
     for e in &a.lpes {
         list.add_expr_arg(e, dialect, lights.clone())
