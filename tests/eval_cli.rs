@@ -410,6 +410,44 @@ fn an_empty_light_select_means_every_light() {
     assert_eq!(v["matched_strings"], 2);
 }
 
+#[test]
+fn eval_refuses_to_write_over_a_log_or_its_index() {
+    let dir = TempDir::new("cli-overwrite");
+    let log = dir.path("victim.plog");
+    tiny_log(&log);
+    let before = std::fs::read(&log).unwrap();
+    let index = dir.path("victim.plog.pidx");
+    std::fs::write(&index, b"not really an index").unwrap();
+    // The same file under another spelling is still the same file.
+    let sub = dir.path("sub");
+    std::fs::create_dir_all(&sub).unwrap();
+    let other_spelling = sub.join("..").join("victim.plog");
+    for out in [&log, &other_spelling, &index] {
+        let o = pathlog(&["eval", s(&log), "--lpe", "C.*L", "--out", s(out)]);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        let e = stderr(&o);
+        assert!(e.contains(s(out)) && e.contains(s(&log)), "{e}");
+    }
+    // --out-dir D with a log D/X.exr.
+    let odd = dir.path("odd.exr");
+    tiny_log(&odd);
+    let odd_before = std::fs::read(&odd).unwrap();
+    let o = pathlog(&[
+        "eval",
+        s(&log),
+        s(&odd),
+        "--lpe",
+        "C.*L",
+        "--out-dir",
+        s(&dir.path(".")),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("odd.exr"), "{}", stderr(&o));
+    assert_eq!(std::fs::read(&log).unwrap(), before);
+    assert_eq!(std::fs::read(&odd).unwrap(), odd_before);
+    assert_eq!(std::fs::read(&index).unwrap(), b"not really an index");
+}
+
 /// Runs `tools/check_exr.py` (pip `OpenEXR`, and `OpenImageIO` when installed) on an EXR
 /// the CLI wrote. Skips when python3 lacks OpenEXR, except under `CI`, where it fails.
 #[test]

@@ -433,6 +433,46 @@ struct LogOutcome {
     write_seconds: f64,
 }
 
+/// Where `p` is on disk, for comparing paths: canonical if it exists, else its canonical
+/// folder joined with its file name (an output need not exist yet).
+fn file_identity(p: &Path) -> Option<PathBuf> {
+    if let Ok(c) = p.canonicalize() {
+        return Some(c);
+    }
+    let name = p.file_name()?;
+    let parent = match p.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    parent.canonicalize().ok().map(|d| d.join(name))
+}
+
+/// A usage error when an image would be written over one of the logs or its index.
+fn refuse_overwriting_inputs(logs: &[PathBuf], outs: &[PathBuf]) -> Result<(), Failure> {
+    let mut inputs = Vec::new();
+    for log in logs {
+        let sidecar = pathlog::log::index::sidecar_path(log);
+        for (input, what) in [(log, "the log"), (&sidecar, "the index of log")] {
+            if let Some(id) = file_identity(input) {
+                inputs.push((id, what, log));
+            }
+        }
+    }
+    for out in outs {
+        let Some(id) = file_identity(out) else {
+            continue;
+        };
+        if let Some((_, what, log)) = inputs.iter().find(|(i, _, _)| *i == id) {
+            return Err(bad_input(format!(
+                "the image {} would overwrite {what} {}: choose another --out or --out-dir",
+                out.display(),
+                log.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// The light select given by `--lights`: empty names (`--lights ''`, `--lights ','`) are
 /// dropped, and no name left means every light, as `lights = []` in an LPE file does.
 pub fn light_select(names: &[String]) -> Option<Vec<String>> {
@@ -495,6 +535,7 @@ pub fn run_eval(a: EvalArgs) -> Result<(), Failure> {
         }
         _ => return Err(bad_input("give --out OUT.exr or --out-dir DIR".into())),
     };
+    refuse_overwriting_inputs(&a.logs, &outs)?;
     print_warnings(&parse_warnings);
 
     let mut builder = rayon::ThreadPoolBuilder::new();
