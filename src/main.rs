@@ -169,7 +169,7 @@ impl From<DialectArg> for Dialect {
 
 #[derive(Args)]
 struct ExprArgs {
-    /// Dialect of the expression.
+    /// Dialect of the expression (a --preset is always its V-Ray text).
     #[arg(long, value_enum, default_value = "vray")]
     dialect: DialectArg,
     /// Light select: only contributions of these lights (comma-separated names) count;
@@ -304,16 +304,19 @@ fn print_warnings(warnings: &[Warning], expr_text: &str) {
 }
 
 /// The expression text and its display name: a preset or the given text.
+/// The expression's text, its name and its dialect: a preset is V-Ray text whatever
+/// `--dialect` says, as in eval, strings and explain.
 fn expression_text(
     preset: &Option<String>,
     expr: Option<&str>,
-) -> Result<(String, String), Failure> {
+    dialect: Dialect,
+) -> Result<(String, String, Dialect), Failure> {
     match (preset, expr) {
         (Some(p), _) => {
             let r = presets::resolve(p).map_err(|e| bad_input(e.to_string()))?;
-            Ok((r.expr, r.name))
+            Ok((r.expr, r.name, Dialect::VRay))
         }
-        (None, Some(e)) => Ok((e.to_string(), e.to_string())),
+        (None, Some(e)) => Ok((e.to_string(), e.to_string(), dialect)),
         (None, None) => Err(bad_input(
             "no expression given (pass EXPR or --preset NAME)".into(),
         )),
@@ -366,8 +369,7 @@ fn run_check(a: CheckArgs) -> Result<(), Failure> {
             "no paths given (pass PATH... or --paths-file FILE)".into(),
         ));
     }
-    let (text, name) = expression_text(&a.expr.preset, expr_arg)?;
-    let dialect: Dialect = a.expr.dialect.into();
+    let (text, name, dialect) = expression_text(&a.expr.preset, expr_arg, a.expr.dialect.into())?;
     let parsed = lpe::parse::parse(&text, dialect)?;
     let mut alphabet = Alphabet::new();
     let mut paths = Vec::new();
@@ -479,8 +481,11 @@ struct TranslateJson {
 }
 
 fn run_translate(a: TranslateArgs) -> Result<(), Failure> {
-    let (text, name) = expression_text(&a.expr.preset, a.expression.as_deref())?;
-    let dialect: Dialect = a.expr.dialect.into();
+    let (text, name, dialect) = expression_text(
+        &a.expr.preset,
+        a.expression.as_deref(),
+        a.expr.dialect.into(),
+    )?;
     let parsed = lpe::parse::parse(&text, dialect)?;
     let mut alphabet = Alphabet::new();
     lpe::add_labels_of(&parsed.expr, &mut alphabet);

@@ -199,3 +199,35 @@ fn check_with_an_empty_light_select_takes_every_light() {
         assert!(!stderr(&o).contains("no light named"), "{}", stderr(&o));
     }
 }
+
+#[test]
+fn a_preset_means_its_vray_text_whatever_the_dialect() {
+    let path = "C<RD'floor'><RD'back'><L'k'>";
+    for dialect in ["vray", "osl"] {
+        let o = pathlog(&[
+            "check",
+            "--preset",
+            "indirect_object:floor",
+            "--dialect",
+            dialect,
+            path,
+        ]);
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        assert_eq!(
+            stdout(&o),
+            format!("match\t{path}\n"),
+            "--dialect {dialect}"
+        );
+    }
+    let tree = |args: &[&str]| {
+        let o = pathlog(&[&["translate", "--json"], args].concat());
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+        (v["tree"].clone(), v["patterns"].clone())
+    };
+    let vray = tree(&["--preset", "rgb_material:red"]);
+    assert_eq!(
+        tree(&["--preset", "rgb_material:red", "--dialect", "osl"]),
+        vray
+    );
+}

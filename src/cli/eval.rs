@@ -201,7 +201,7 @@ pub struct OneExpr {
     /// Light select (comma-separated light names).
     #[arg(long, value_delimiter = ',', value_name = "NAMES")]
     lights: Vec<String>,
-    /// Dialect of the expression.
+    /// Dialect of the expression (a --preset is always its V-Ray text).
     #[arg(long, value_enum, default_value = "vray")]
     dialect: DialectArg,
 }
