@@ -54,6 +54,11 @@ pub struct CompileOptions {
     pub single_size_limit: usize,
     /// Limit on the Thompson NFA built from one group (huge repetitions). Default: 64 MiB.
     pub nfa_size_limit: usize,
+    /// Limit on the estimated work of determinising one group ([`determinize_work`]):
+    /// nested counted repetitions of optional items (`C((.?){64}){64}L`) make a small NFA
+    /// whose DFA states each hold thousands of NFA states; over the limit a group is split
+    /// and a single expression fails at once instead of after minutes. Default: 2²².
+    pub determinize_work_limit: u64,
     /// Warn about expressions (and top-level alternatives) that can match no complete path
     /// over the alphabet, e.g. `C<RD>` (no terminator). Costs one small DFA per expression.
     /// Default: true.
@@ -66,6 +71,7 @@ impl Default for CompileOptions {
             group_size_limit: 8 << 20,
             single_size_limit: 256 << 20,
             nfa_size_limit: 64 << 20,
+            determinize_work_limit: 1 << 22,
             lint: true,
         }
     }
@@ -220,11 +226,118 @@ impl BuildFail {
     }
 }
 
+/// An estimate of the work of determinising `hirs`: the sum, over the positions (bytes) of
+/// the patterns with every counted repetition unrolled, of how many different prefix lengths
+/// a position can be reached at (capped at the number of positions), plus one per position.
+/// Subset construction touches each position about that many times, so this is near the
+/// real cost for nested counts of optional items (quadratic in the unrolled length) and
+/// linear for fixed counts (`(.{64}){64}`). Stops counting once over `limit`.
+pub fn determinize_work(hirs: &[&Hir], limit: u64) -> u64 {
+    let mut positions = Work {
+        cap: u64::MAX,
+        limit,
+        total: 0,
+    };
+    for h in hirs {
+        positions.walk(h, 0);
+    }
+    let mut work = Work {
+        cap: positions.total,
+        limit,
+        total: 0,
+    };
+    for h in hirs {
+        work.walk(h, 0);
+    }
+    work.total
+}
+
+/// Sums the widths of positions; a width is `max − min` of the prefix lengths at which a
+/// position can be entered (saturated at `cap`, which also stands for "unbounded").
+struct Work {
+    cap: u64,
+    limit: u64,
+    total: u64,
+}
+
+impl Work {
+    /// Walks `h` entered with slack `width`; returns the slack on leaving it.
+    fn walk(&mut self, h: &Hir, width: u64) -> u64 {
+        use regex_syntax::hir::HirKind;
+        if self.total > self.limit {
+            return width;
+        }
+        let width = width.min(self.cap);
+        self.total = self.total.saturating_add(1);
+        match h.kind() {
+            HirKind::Empty | HirKind::Look(_) => width,
+            HirKind::Literal(l) => {
+                let n = l.0.len() as u64;
+                self.total = self
+                    .total
+                    .saturating_add(n.saturating_mul(width.saturating_add(1)));
+                width
+            }
+            HirKind::Class(_) => {
+                self.total = self.total.saturating_add(width.saturating_add(1));
+                width
+            }
+            HirKind::Capture(c) => self.walk(&c.sub, width),
+            HirKind::Concat(xs) => xs.iter().fold(width, |w, x| self.walk(x, w)),
+            HirKind::Alternation(xs) => {
+                let mut exit = width;
+                for x in xs {
+                    exit = exit.max(self.walk(x, width));
+                }
+                if let Some((lo, hi)) = lengths(h) {
+                    exit = exit.max(width.saturating_add(u64::from(hi - lo)));
+                }
+                exit.min(self.cap)
+            }
+            HirKind::Repetition(r) => {
+                // An unbounded loop is one more copy that adds no slack: a DFA does not
+                // count its iterations (`C.*<RD>{100}L` is cheap).
+                let copies = r.max.unwrap_or(r.min.saturating_add(1));
+                let longest = lengths(&r.sub).map(|(_, hi)| u64::from(hi));
+                let mut w = width;
+                for i in 0..copies {
+                    if self.total > self.limit {
+                        break;
+                    }
+                    let exit = self.walk(&r.sub, w);
+                    // A copy past the minimum may be skipped: it adds its whole length.
+                    w = match (i < r.min, r.max, longest) {
+                        (false, Some(_), Some(hi)) => exit.max(w.saturating_add(hi)),
+                        (false, None, _) => w,
+                        _ => exit,
+                    }
+                    .min(self.cap);
+                }
+                w
+            }
+        }
+    }
+}
+
+/// The shortest and longest match of `h` in bytes, if bounded.
+fn lengths(h: &Hir) -> Option<(u32, u32)> {
+    let p = h.properties();
+    Some((p.minimum_len()? as u32, p.maximum_len()? as u32))
+}
+
 fn build_dfa(
     hirs: &[&Hir],
     limit: usize,
     opts: &CompileOptions,
 ) -> Result<dense::DFA<Vec<u32>>, BuildFail> {
+    let work = determinize_work(hirs, opts.determinize_work_limit);
+    if work > opts.determinize_work_limit {
+        return Err(BuildFail::SizeLimit(format!(
+            "determinising it would take more than {} steps (its counted repetitions of \
+             optional items nest too deeply)",
+            opts.determinize_work_limit
+        )));
+    }
     let nfa = thompson::Compiler::new()
         .configure(thompson_config(opts))
         .build_many_from_hir(hirs)
@@ -1266,6 +1379,34 @@ mod limit_tests {
         let err = LpeSet::compile(&[spec("C.*'i0'.{20}L")], &a, &opts).unwrap_err();
         assert!(matches!(err, CompileError::TooLarge { .. }), "{err}");
         assert!(err.to_string().contains("C.*'i0'.{20}L"), "{err}");
+    }
+
+    /// Nested counts of optional items make a small NFA but a slow subset construction
+    /// (`{64}{64}` took 45 s): refused at once by the work estimate, while fixed counts and
+    /// counts after `.*` of the same length still compile.
+    #[test]
+    fn nested_optional_counts_are_refused_at_once() {
+        let a = labelled_alphabet(2);
+        for e in [
+            "C((.?){64}){64}L",
+            "C((.?){128}){128}L",
+            "C((.?){256}){256}L",
+        ] {
+            let t = std::time::Instant::now();
+            let err = LpeSet::compile(&[spec(e)], &a, &CompileOptions::default()).unwrap_err();
+            assert!(matches!(err, CompileError::TooLarge { .. }), "{err}");
+            assert!(err.to_string().contains(e), "{err}");
+            assert!(t.elapsed().as_secs_f64() < 1.0, "{e}: {:?}", t.elapsed());
+        }
+        for e in [
+            "C((.?)*){64}L",
+            "C.*<RD>{100}L",
+            "C(.?){64}L",
+            "C<RD>{0,256}L",
+        ] {
+            LpeSet::compile(&[spec(e)], &a, &CompileOptions::default())
+                .unwrap_or_else(|err| panic!("{e}: {err}"));
+        }
     }
 
     #[test]
