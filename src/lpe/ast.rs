@@ -314,7 +314,7 @@ fn write_regex(f: &mut impl fmt::Write, r: &Regex, d: Dialect) -> fmt::Result {
 }
 
 /// Writes an event pattern: one term as `<…>`, several as a set `[<…> <…>]`.
-fn write_event_pat(f: &mut impl fmt::Write, p: &EventPat, d: Dialect) -> fmt::Result {
+pub fn write_event_pat(f: &mut impl fmt::Write, p: &EventPat, d: Dialect) -> fmt::Result {
     if p.terms.len() == 1 {
         return write_term(f, &p.terms[0], d);
     }

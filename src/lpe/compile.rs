@@ -361,12 +361,15 @@ impl<'a> Lowerer<'a> {
         let mut alts = Vec::new();
         let warnings_before = self.warnings.len();
         let mut any_kind = false;
+        // Members of a set that have a kind but whose labels exclude each other.
+        let mut dead = Vec::new();
         for t in &p.terms {
             let parts: Vec<Part> = [Part::Bare, Part::Light, Part::Surface]
                 .into_iter()
                 .filter(|&part| !term_codes(t, part).is_empty())
                 .collect();
             any_kind |= !parts.is_empty();
+            let (alts_before, term_warnings_before) = (alts.len(), self.warnings.len());
             for c in &t.labels {
                 let (LabelClause::AnyOf(refs) | LabelClause::NoneOf(refs)) = c;
                 let negated = matches!(c, LabelClause::NoneOf(_));
@@ -374,24 +377,40 @@ impl<'a> Lowerer<'a> {
                     self.check_label(r, &parts, negated);
                 }
             }
+            let has_kind = !parts.is_empty();
             for part in parts {
                 self.lower_term_part(t, part, &mut alts)?;
+            }
+            if has_kind && alts.len() == alts_before && self.warnings.len() == term_warnings_before
+            {
+                dead.push(t);
             }
         }
         // Kinds that never occur are the parser's warning; labels the log lacks were just
         // warned about. What is left: label constraints that exclude each other.
+        const WHY: &str = "an event has one object label, one material and one lobe label, \
+                           and an L event one light name";
         if alts.is_empty() && any_kind && self.warnings.len() == warnings_before {
             let mut shown = String::new();
-            for t in &p.terms {
-                let _ = crate::lpe::ast::write_term(&mut shown, t, crate::lpe::ast::Dialect::VRay);
-            }
+            let _ = crate::lpe::ast::write_event_pat(&mut shown, p, crate::lpe::ast::Dialect::VRay);
             self.warnings.push(Warning {
                 span: Some((p.span.start, p.span.end)),
-                message: format!(
-                    "`{shown}` matches no event over the log's labels: an event has one object \
-                     label, one material and one lobe label, and an L event one light name"
-                ),
+                message: format!("`{shown}` matches no event over the log's labels: {WHY}"),
             });
+        } else if p.terms.len() > 1 && !alts.is_empty() {
+            let mut set = String::new();
+            let _ = crate::lpe::ast::write_event_pat(&mut set, p, crate::lpe::ast::Dialect::VRay);
+            for t in dead {
+                let mut shown = String::new();
+                let _ = crate::lpe::ast::write_term(&mut shown, t, crate::lpe::ast::Dialect::VRay);
+                self.warnings.push(Warning {
+                    span: Some((p.span.start, p.span.end)),
+                    message: format!(
+                        "`{shown}`, a member of the set `{set}`, matches no event over the \
+                         log's labels: {WHY}"
+                    ),
+                });
+            }
         }
         Ok(Hir::alternation(alts))
     }
@@ -936,5 +955,46 @@ mod print_tests {
             // Same language: the canonical Hir printers agree.
             assert_eq!(back.to_string(), hir.to_string(), "{text}");
         }
+    }
+}
+
+#[cfg(test)]
+mod warning_tests {
+    use super::*;
+    use crate::lpe::ast::Dialect;
+
+    fn warnings_of(text: &str) -> Vec<String> {
+        let mut a = Alphabet::new();
+        a.objects.intern("back");
+        a.objects.intern("floor");
+        a.lights.intern("key");
+        let expr = crate::lpe::parse::parse(text, Dialect::VRay).unwrap().expr;
+        let crate::lpe::ast::PathExpr::Path(r) = expr else {
+            panic!("plain")
+        };
+        let mut low = Lowerer::new(&a);
+        low.lower_path(&r).unwrap();
+        low.warnings.into_iter().map(|w| w.message).collect()
+    }
+
+    /// A member whose labels exclude each other is warned about like the same alternative
+    /// of an alternation; a set of only such members is printed as a set.
+    #[test]
+    fn a_set_member_that_never_matches_is_warned_about() {
+        let w = warnings_of("C[<RD'back'> <R>]'floor'.*");
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(
+            w[0].contains(
+                "`<RD'back''floor'>`, a member of the set `[<RD'back''floor'> <R.'floor'>]`"
+            ),
+            "{w:?}"
+        );
+        let w = warnings_of("C[<RD'back'> <RG'back'>]'floor'.*");
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(
+            w[0].starts_with("`[<RD'back''floor'> <RG'back''floor'>]` matches no event"),
+            "{w:?}"
+        );
+        assert!(warnings_of("C[<RD'back'> <R>].*").is_empty());
     }
 }
