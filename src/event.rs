@@ -647,7 +647,13 @@ impl<'a> PathParser<'a> {
                 Some(p @ ('o' | 'm')) if self.chars.get(self.pos + 1) == Some(&'\'') => {
                     self.pos += 1;
                     let (name, s, end) = self.quoted()?;
-                    if p == 'o' {
+                    if p == 'o' && ty == EventType::Light {
+                        // `o'x'` is the object/light namespace: on L, the light's name.
+                        if e.light.is_some() {
+                            return Err(self.err(s - 1, end, "an L event has one light name"));
+                        }
+                        e.light = Some(LightId(self.alphabet.lights.intern(&name)));
+                    } else if p == 'o' {
                         self.add_object(&mut e, &name, s - 1, end)?;
                     } else {
                         self.add_material(&mut e, &name, s - 1, end)?;

@@ -448,6 +448,58 @@ fn eval_refuses_to_write_over_a_log_or_its_index() {
     assert_eq!(std::fs::read(&index).unwrap(), b"not really an index");
 }
 
+/// Every string `strings` prints, used as an expression, matches exactly that string: light
+/// names and object labels beginning with `m` included.
+#[test]
+fn printed_strings_read_back_as_themselves() {
+    let dir = TempDir::new("cli-m-names");
+    let log = dir.path("m.plog");
+    let mut t = TestLog::new(2, 1, 1);
+    t.add(0, 0, "C<RD o'mfloor''mwhite'><L'moon'>", [1.0, 0.0, 0.0])
+        .add(0, 0, "C<RD'wall'><L'm'>", [0.5, 0.0, 0.0])
+        .add(1, 0, "C<RG o'mfloor'><Lo'mkey'>", [0.25, 0.0, 0.0])
+        .add(1, 0, "C<RD'wall''mmoon'><L'key'>", [0.125, 0.0, 0.0])
+        .add(1, 0, "C<RD o'moon'>B", [0.0625, 0.0, 0.0]);
+    t.write(&log);
+    let o = pathlog(&["strings", s(&log), "--json"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    let paths: Vec<String> = v["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["path"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(paths.len(), 5, "{paths:?}");
+    assert!(paths.iter().any(|p| p.contains("<L'moon'>")), "{paths:?}");
+    for p in &paths {
+        let o = pathlog(&["strings", s(&log), "--lpe", p, "--json"]);
+        assert_eq!(o.status.code(), Some(0), "{p}: {}", stderr(&o));
+        assert!(!stderr(&o).contains("warning"), "{p}: {}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+        let matched: Vec<&str> = v["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["matched"].as_bool() != Some(false))
+            .map(|r| r["path"].as_str().unwrap())
+            .collect();
+        assert_eq!(v["matched_strings"], 1, "{p}: {matched:?}");
+        // The printed path reads back as the same path.
+        let args: Vec<&str> = std::iter::once("check")
+            .chain(std::iter::once(p.as_str()))
+            .chain(paths.iter().map(|q| q.as_str()))
+            .collect();
+        let o = pathlog(&args);
+        assert_eq!(o.status.code(), Some(0), "{p}: {}", stderr(&o));
+        let want: String = paths
+            .iter()
+            .map(|q| format!("{}\t{q}\n", if q == p { "match" } else { "no match" }))
+            .collect();
+        assert_eq!(stdout(&o), want, "{p}");
+    }
+}
+
 /// Runs `tools/check_exr.py` (pip `OpenEXR`, and `OpenImageIO` when installed) on an EXR
 /// the CLI wrote. Skips when python3 lacks OpenEXR, except under `CI`, where it fails.
 #[test]

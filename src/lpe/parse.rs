@@ -1007,6 +1007,7 @@ impl Parser<'_> {
                 pat.span.end = self.pos;
             }
         }
+        light_names_keep_their_m(&mut pat);
         self.check_pat(&pat);
         Ok(pat)
     }
@@ -1785,6 +1786,26 @@ fn never_matches(t: &EventTerm) -> Option<String> {
         }
     }
     Some(reasons.join("; "))
+}
+
+/// An L event carries only its light's name, so on a term that can only be `L` a quoted
+/// `'mx'` is the light named `mx`, not material `x`: `<L'moon'>`, as pathlog prints paths,
+/// reads back as the light moon. `m'x'` written explicitly stays a material label.
+fn light_names_keep_their_m(pat: &mut EventPat) {
+    let light = TypeSet::single(EventType::Light);
+    for t in pat.terms.iter_mut().filter(|t| t.types == light) {
+        for c in &mut t.labels {
+            let (LabelClause::AnyOf(refs) | LabelClause::NoneOf(refs)) = c;
+            for r in refs
+                .iter_mut()
+                .filter(|r| r.spelling == LabelSpelling::MPrefix)
+            {
+                r.name.insert(0, 'm');
+                r.ns = LabelNs::ObjectOrLight;
+                r.spelling = LabelSpelling::Plain;
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -2687,11 +2708,10 @@ mod tests {
             (1, 7),
         );
         assert_warns(
-            "C.*<L'mkey'>",
+            "C.*<Lm'key'>",
             Dialect::VRay,
             "`<L.m'key'>` never matches: an L event carries only its light's name, never a \
-             material label (`'mkey'` reads as material label `key`: write `o'mkey'` for a \
-             light named mkey)",
+             material label",
             (3, 12),
         );
         assert_warns(
@@ -2723,6 +2743,7 @@ mod tests {
             ("C.*'key'", Dialect::VRay),
             ("C.*<L'key'>", Dialect::Osl),
             ("C.*<L'mkey'>", Dialect::Osl),
+            ("C.*<L'mkey'>", Dialect::VRay),
             ("C.*B[^'x']", Dialect::VRay),
             ("C.*<[LB]'key'>", Dialect::VRay),
             ("C<Ts>L", Dialect::VRay),
