@@ -500,6 +500,44 @@ fn printed_strings_read_back_as_themselves() {
     }
 }
 
+/// An expression too large for any log is a malformed-expression error: exit 2 before any
+/// log is read, quoting the expression (not its layer name).
+#[test]
+fn an_expression_too_large_to_compile_exits_2_before_reading_logs() {
+    let dir = TempDir::new("cli-too-large");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    let expr = "C((.{256}){256}){256}L";
+    let out_dir = dir.path("out");
+    let missing = dir.path("missing.plog");
+    let o = pathlog(&[
+        "eval",
+        s(&log),
+        s(&missing),
+        "--lpe",
+        expr,
+        "--out-dir",
+        s(&out_dir),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(
+        e.contains(&format!("`{expr}` is too large to compile")),
+        "{e}"
+    );
+    assert!(!e.contains("lpe1") && !e.contains("missing.plog"), "{e}");
+    assert_eq!(e.matches("too large").count(), 1, "{e}");
+    for cmd in ["strings", "explain"] {
+        let o = pathlog(&[cmd, s(&log), "--lpe", expr]);
+        assert_eq!(o.status.code(), Some(2), "{cmd}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains(&format!("`{expr}`")),
+            "{cmd}: {}",
+            stderr(&o)
+        );
+    }
+}
+
 /// Runs `tools/check_exr.py` (pip `OpenEXR`, and `OpenImageIO` when installed) on an EXR
 /// the CLI wrote. Skips when python3 lacks OpenEXR, except under `CI`, where it fails.
 #[test]

@@ -13,9 +13,10 @@ use pathlog::eval::{
     self, EvalError, EvalOptions, Evaluation, ImagePool, LayerStats, MissingPixels, NodeMatches,
     Normalise, PixelRect, StringSort,
 };
+use pathlog::event::Alphabet;
 use pathlog::image::{self, Compression, ExrOptions, Layer};
 use pathlog::log::{LogError, LogReader, SalvageReport};
-use pathlog::lpe::{Dialect, LpeSpec};
+use pathlog::lpe::{CompileOptions, Dialect, LpeSet, LpeSpec};
 
 use crate::{DialectArg, Failure, bad_input};
 
@@ -220,6 +221,8 @@ impl OneExpr {
             (None, None) => Err(SpecError::Empty),
         };
         r.map_err(spec_failure)?;
+        let (specs, _) = l.parse().map_err(spec_failure)?;
+        check_compilable(&l.items, &specs)?;
         Ok(l)
     }
 }
@@ -350,6 +353,39 @@ fn dialect_name(d: Dialect) -> &'static str {
         Dialect::VRay => "vray",
         Dialect::Osl => "osl",
     }
+}
+
+/// An expression shortened for quoting in a message.
+fn quoted_expr(text: &str) -> String {
+    const MAX: usize = 60;
+    match text.char_indices().nth(MAX) {
+        None => text.to_string(),
+        Some((i, _)) => format!("{}…", &text[..i]),
+    }
+}
+
+/// Compiles each expression over its own labels before any log is read, so that one too
+/// large for any log is the usage error (exit 2) it is, quoted, not one failure per log.
+fn check_compilable(items: &[NamedExpr], specs: &[LpeSpec]) -> Result<(), Failure> {
+    let opts = CompileOptions {
+        lint: false,
+        ..CompileOptions::default()
+    };
+    for (item, spec) in items.iter().zip(specs) {
+        let mut alphabet = Alphabet::new();
+        pathlog::lpe::add_labels_of(&spec.expr, &mut alphabet);
+        for l in spec.lights.iter().flatten() {
+            alphabet.lights.intern(l);
+        }
+        let quoted = LpeSpec {
+            name: quoted_expr(&item.text),
+            ..spec.clone()
+        };
+        if let Err(e) = LpeSet::compile(std::slice::from_ref(&quoted), &alphabet, &opts) {
+            return Err(bad_input(e.to_string()));
+        }
+    }
+    Ok(())
 }
 
 fn compile_one(
@@ -498,6 +534,7 @@ pub fn run_eval(a: EvalArgs) -> Result<(), Failure> {
             .map_err(spec_failure)?;
     }
     let (specs, parse_warnings) = list.parse().map_err(spec_failure)?;
+    check_compilable(&list.items, &specs)?;
     if let Some(0) = a.jobs {
         return Err(bad_input("--jobs must be at least 1".into()));
     }

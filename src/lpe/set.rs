@@ -333,8 +333,8 @@ fn build_dfa(
     let work = determinize_work(hirs, opts.determinize_work_limit);
     if work > opts.determinize_work_limit {
         return Err(BuildFail::SizeLimit(format!(
-            "determinising it would take more than {} steps (its counted repetitions of \
-             optional items nest too deeply)",
+            "determinising it would take more than {} steps (nested repetition counts \
+             unroll too far)",
             opts.determinize_work_limit
         )));
     }
