@@ -538,6 +538,16 @@ fn an_expression_too_large_to_compile_exits_2_before_reading_logs() {
     }
 }
 
+#[test]
+fn strings_lights_without_an_expression_is_a_usage_error() {
+    let dir = TempDir::new("cli-strings-lights");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    let o = pathlog(&["strings", s(&log), "--lights", "key"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stdout(&o));
+    assert!(stderr(&o).contains("--lpe or --preset"), "{}", stderr(&o));
+}
+
 /// Runs `tools/check_exr.py` (pip `OpenEXR`, and `OpenImageIO` when installed) on an EXR
 /// the CLI wrote. Skips when python3 lacks OpenEXR, except under `CI`, where it fails.
 #[test]

@@ -199,7 +199,8 @@ pub struct OneExpr {
     /// A preset instead of an expression.
     #[arg(long, value_name = "NAME", conflicts_with = "lpe")]
     preset: Option<String>,
-    /// Light select (comma-separated light names).
+    /// Light select of the expression (comma-separated light names); needs --lpe or
+    /// --preset.
     #[arg(long, value_delimiter = ',', value_name = "NAMES")]
     lights: Vec<String>,
     /// Dialect of the expression (a --preset is always its V-Ray text).
@@ -1124,6 +1125,13 @@ pub fn run_explain(a: ExplainArgs) -> Result<(), Failure> {
 // strings
 
 pub fn run_strings(a: StringsArgs) -> Result<(), Failure> {
+    if !a.expr.given() && !a.expr.lights.is_empty() {
+        return Err(bad_input(
+            "--lights is the light select of an expression: give --lpe or --preset too \
+             (e.g. --lpe 'C.*L' for every path ending at those lights)"
+                .into(),
+        ));
+    }
     let list = if a.expr.given() {
         Some(a.expr.list()?)
     } else {
