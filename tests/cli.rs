@@ -231,3 +231,13 @@ fn a_preset_means_its_vray_text_whatever_the_dialect() {
         vray
     );
 }
+
+#[test]
+fn translate_json_names_the_dialect_as_the_flag_does() {
+    for (flag, want) in [("vray", "vray"), ("osl", "osl")] {
+        let o = pathlog(&["translate", "--json", "--dialect", flag, "C<RD>L"]);
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+        assert_eq!(v["dialect"], want);
+    }
+}

@@ -39,7 +39,9 @@ impl Span {
 }
 
 /// The two dialects pathlog reads.
+/// Serialised as `vray` and `osl`, the names `--dialect` and LPE files use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Dialect {
     /// V-Ray compatible (default): `'mx'` is material `x`, a label after an atom qualifies it.
     #[default]
