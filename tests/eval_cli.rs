@@ -548,6 +548,33 @@ fn strings_lights_without_an_expression_is_a_usage_error() {
     assert!(stderr(&o).contains("--lpe or --preset"), "{}", stderr(&o));
 }
 
+#[test]
+fn a_pixel_coordinate_too_large_says_so() {
+    let dir = TempDir::new("cli-pixel-large");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    let o = pathlog(&[
+        "explain",
+        s(&log),
+        "--lpe",
+        "C.*L",
+        "--pixel",
+        "4294967296,0",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stdout(&o));
+    assert!(
+        stderr(&o).contains("too large (at most 4294967295)"),
+        "{}",
+        stderr(&o)
+    );
+    let o = pathlog(&["explain", s(&log), "--lpe", "C.*L", "--pixel", "x,0"]);
+    assert!(
+        stderr(&o).contains("not a non-negative whole number"),
+        "{}",
+        stderr(&o)
+    );
+}
+
 /// Runs `tools/check_exr.py` (pip `OpenEXR`, and `OpenImageIO` when installed) on an EXR
 /// the CLI wrote. Skips when python3 lacks OpenEXR, except under `CI`, where it fails.
 #[test]

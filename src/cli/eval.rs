@@ -340,10 +340,14 @@ fn open_failure(e: &LogError, salvage: bool) -> String {
 fn parse_pair(s: &str, what: &str) -> Result<Vec<u32>, Failure> {
     s.split(',')
         .map(|p| {
-            p.trim().parse::<u32>().map_err(|_| {
-                bad_input(format!(
+            p.trim().parse::<u32>().map_err(|e| match e.kind() {
+                std::num::IntErrorKind::PosOverflow => bad_input(format!(
+                    "{what} `{s}`: `{p}` is too large (at most {})",
+                    u32::MAX
+                )),
+                _ => bad_input(format!(
                     "{what} `{s}`: `{p}` is not a non-negative whole number"
-                ))
+                )),
             })
         })
         .collect()
