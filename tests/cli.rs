@@ -189,3 +189,55 @@ fn hostile_expressions_fail_cleanly() {
         assert!(stderr(&o).contains("error"), "{:.40}", e);
     }
 }
+
+#[test]
+fn check_with_an_empty_light_select_takes_every_light() {
+    for empty in ["", ","] {
+        let o = pathlog(&["check", "--lights", empty, "C.*L", "C<RD><L'key'>"]);
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        assert_eq!(stdout(&o), "match\tC<RD><L'key'>\n", "--lights {empty:?}");
+        assert!(!stderr(&o).contains("no light named"), "{}", stderr(&o));
+    }
+}
+
+#[test]
+fn a_preset_means_its_vray_text_whatever_the_dialect() {
+    let path = "C<RD'floor'><RD'back'><L'k'>";
+    for dialect in ["vray", "osl"] {
+        let o = pathlog(&[
+            "check",
+            "--preset",
+            "indirect_object:floor",
+            "--dialect",
+            dialect,
+            path,
+        ]);
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        assert_eq!(
+            stdout(&o),
+            format!("match\t{path}\n"),
+            "--dialect {dialect}"
+        );
+    }
+    let tree = |args: &[&str]| {
+        let o = pathlog(&[&["translate", "--json"], args].concat());
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+        (v["tree"].clone(), v["patterns"].clone())
+    };
+    let vray = tree(&["--preset", "rgb_material:red"]);
+    assert_eq!(
+        tree(&["--preset", "rgb_material:red", "--dialect", "osl"]),
+        vray
+    );
+}
+
+#[test]
+fn translate_json_names_the_dialect_as_the_flag_does() {
+    for (flag, want) in [("vray", "vray"), ("osl", "osl")] {
+        let o = pathlog(&["translate", "--json", "--dialect", flag, "C<RD>L"]);
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+        assert_eq!(v["dialect"], want);
+    }
+}

@@ -362,6 +362,219 @@ fn strings_lists_sorts_and_filters() {
     assert!(t.contains("4 distinct strings"), "{t}");
 }
 
+#[test]
+fn an_empty_light_select_means_every_light() {
+    let dir = TempDir::new("cli-empty-lights");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    for empty in ["", ","] {
+        let out = dir.path("all.exr");
+        let o = pathlog(&[
+            "eval",
+            s(&log),
+            "--lpe",
+            "C.*L=all",
+            "--lights",
+            empty,
+            "--out",
+            s(&out),
+        ]);
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        assert!(!stderr(&o).contains("no light named"), "{}", stderr(&o));
+        let img = read_exr(&out).unwrap();
+        assert_eq!(img.channels["all.R"], [5.0, 0.25], "--lights {empty:?}");
+        assert_eq!(img.attributes["pathlog.layer.all.lights"], "*");
+        let o = pathlog(&[
+            "strings",
+            s(&log),
+            "--lpe",
+            "C.*L",
+            "--lights",
+            empty,
+            "--json",
+        ]);
+        let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+        assert_eq!(v["matched_strings"], 3, "--lights {empty:?}");
+    }
+    // A trailing comma adds no name.
+    let o = pathlog(&[
+        "strings",
+        s(&log),
+        "--lpe",
+        "C.*L",
+        "--lights",
+        "fill,",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    assert_eq!(v["matched_strings"], 2);
+}
+
+#[test]
+fn eval_refuses_to_write_over_a_log_or_its_index() {
+    let dir = TempDir::new("cli-overwrite");
+    let log = dir.path("victim.plog");
+    tiny_log(&log);
+    let before = std::fs::read(&log).unwrap();
+    let index = dir.path("victim.plog.pidx");
+    std::fs::write(&index, b"not really an index").unwrap();
+    // The same file under another spelling is still the same file.
+    let sub = dir.path("sub");
+    std::fs::create_dir_all(&sub).unwrap();
+    let other_spelling = sub.join("..").join("victim.plog");
+    for out in [&log, &other_spelling, &index] {
+        let o = pathlog(&["eval", s(&log), "--lpe", "C.*L", "--out", s(out)]);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        let e = stderr(&o);
+        assert!(e.contains(s(out)) && e.contains(s(&log)), "{e}");
+    }
+    // --out-dir D with a log D/X.exr.
+    let odd = dir.path("odd.exr");
+    tiny_log(&odd);
+    let odd_before = std::fs::read(&odd).unwrap();
+    let o = pathlog(&[
+        "eval",
+        s(&log),
+        s(&odd),
+        "--lpe",
+        "C.*L",
+        "--out-dir",
+        s(&dir.path(".")),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("odd.exr"), "{}", stderr(&o));
+    assert_eq!(std::fs::read(&log).unwrap(), before);
+    assert_eq!(std::fs::read(&odd).unwrap(), odd_before);
+    assert_eq!(std::fs::read(&index).unwrap(), b"not really an index");
+}
+
+/// Every string `strings` prints, used as an expression, matches exactly that string: light
+/// names and object labels beginning with `m` included.
+#[test]
+fn printed_strings_read_back_as_themselves() {
+    let dir = TempDir::new("cli-m-names");
+    let log = dir.path("m.plog");
+    let mut t = TestLog::new(2, 1, 1);
+    t.add(0, 0, "C<RD o'mfloor''mwhite'><L'moon'>", [1.0, 0.0, 0.0])
+        .add(0, 0, "C<RD'wall'><L'm'>", [0.5, 0.0, 0.0])
+        .add(1, 0, "C<RG o'mfloor'><Lo'mkey'>", [0.25, 0.0, 0.0])
+        .add(1, 0, "C<RD'wall''mmoon'><L'key'>", [0.125, 0.0, 0.0])
+        .add(1, 0, "C<RD o'moon'>B", [0.0625, 0.0, 0.0]);
+    t.write(&log);
+    let o = pathlog(&["strings", s(&log), "--json"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    let paths: Vec<String> = v["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["path"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(paths.len(), 5, "{paths:?}");
+    assert!(paths.iter().any(|p| p.contains("<L'moon'>")), "{paths:?}");
+    for p in &paths {
+        let o = pathlog(&["strings", s(&log), "--lpe", p, "--json"]);
+        assert_eq!(o.status.code(), Some(0), "{p}: {}", stderr(&o));
+        assert!(!stderr(&o).contains("warning"), "{p}: {}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+        let matched: Vec<&str> = v["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["matched"].as_bool() != Some(false))
+            .map(|r| r["path"].as_str().unwrap())
+            .collect();
+        assert_eq!(v["matched_strings"], 1, "{p}: {matched:?}");
+        // The printed path reads back as the same path.
+        let args: Vec<&str> = std::iter::once("check")
+            .chain(std::iter::once(p.as_str()))
+            .chain(paths.iter().map(|q| q.as_str()))
+            .collect();
+        let o = pathlog(&args);
+        assert_eq!(o.status.code(), Some(0), "{p}: {}", stderr(&o));
+        let want: String = paths
+            .iter()
+            .map(|q| format!("{}\t{q}\n", if q == p { "match" } else { "no match" }))
+            .collect();
+        assert_eq!(stdout(&o), want, "{p}");
+    }
+}
+
+/// An expression too large for any log is a malformed-expression error: exit 2 before any
+/// log is read, quoting the expression (not its layer name).
+#[test]
+fn an_expression_too_large_to_compile_exits_2_before_reading_logs() {
+    let dir = TempDir::new("cli-too-large");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    let expr = "C((.{256}){256}){256}L";
+    let out_dir = dir.path("out");
+    let missing = dir.path("missing.plog");
+    let o = pathlog(&[
+        "eval",
+        s(&log),
+        s(&missing),
+        "--lpe",
+        expr,
+        "--out-dir",
+        s(&out_dir),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(
+        e.contains(&format!("`{expr}` is too large to compile")),
+        "{e}"
+    );
+    assert!(!e.contains("lpe1") && !e.contains("missing.plog"), "{e}");
+    assert_eq!(e.matches("too large").count(), 1, "{e}");
+    for cmd in ["strings", "explain"] {
+        let o = pathlog(&[cmd, s(&log), "--lpe", expr]);
+        assert_eq!(o.status.code(), Some(2), "{cmd}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains(&format!("`{expr}`")),
+            "{cmd}: {}",
+            stderr(&o)
+        );
+    }
+}
+
+#[test]
+fn strings_lights_without_an_expression_is_a_usage_error() {
+    let dir = TempDir::new("cli-strings-lights");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    let o = pathlog(&["strings", s(&log), "--lights", "key"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stdout(&o));
+    assert!(stderr(&o).contains("--lpe or --preset"), "{}", stderr(&o));
+}
+
+#[test]
+fn a_pixel_coordinate_too_large_says_so() {
+    let dir = TempDir::new("cli-pixel-large");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    let o = pathlog(&[
+        "explain",
+        s(&log),
+        "--lpe",
+        "C.*L",
+        "--pixel",
+        "4294967296,0",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stdout(&o));
+    assert!(
+        stderr(&o).contains("too large (at most 4294967295)"),
+        "{}",
+        stderr(&o)
+    );
+    let o = pathlog(&["explain", s(&log), "--lpe", "C.*L", "--pixel", "x,0"]);
+    assert!(
+        stderr(&o).contains("not a non-negative whole number"),
+        "{}",
+        stderr(&o)
+    );
+}
+
 /// Runs `tools/check_exr.py` (pip `OpenEXR`, and `OpenImageIO` when installed) on an EXR
 /// the CLI wrote. Skips when python3 lacks OpenEXR, except under `CI`, where it fails.
 #[test]

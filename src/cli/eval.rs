@@ -13,9 +13,10 @@ use pathlog::eval::{
     self, EvalError, EvalOptions, Evaluation, ImagePool, LayerStats, MissingPixels, NodeMatches,
     Normalise, PixelRect, StringSort,
 };
+use pathlog::event::Alphabet;
 use pathlog::image::{self, Compression, ExrOptions, Layer};
 use pathlog::log::{LogError, LogReader, SalvageReport};
-use pathlog::lpe::{Dialect, LpeSpec};
+use pathlog::lpe::{CompileOptions, Dialect, LpeSet, LpeSpec};
 
 use crate::{DialectArg, Failure, bad_input};
 
@@ -198,10 +199,11 @@ pub struct OneExpr {
     /// A preset instead of an expression.
     #[arg(long, value_name = "NAME", conflicts_with = "lpe")]
     preset: Option<String>,
-    /// Light select (comma-separated light names).
+    /// Light select of the expression (comma-separated light names); needs --lpe or
+    /// --preset.
     #[arg(long, value_delimiter = ',', value_name = "NAMES")]
     lights: Vec<String>,
-    /// Dialect of the expression.
+    /// Dialect of the expression (a --preset is always its V-Ray text).
     #[arg(long, value_enum, default_value = "vray")]
     dialect: DialectArg,
 }
@@ -213,13 +215,15 @@ impl OneExpr {
 
     fn list(&self) -> Result<ExprList, Failure> {
         let mut l = ExprList::new();
-        let lights = (!self.lights.is_empty()).then(|| self.lights.clone());
+        let lights = light_select(&self.lights);
         let r = match (&self.lpe, &self.preset) {
             (Some(e), _) => l.add_expr(e, Some("lpe"), self.dialect.into(), lights),
             (None, Some(p)) => l.add_preset(p, None, lights),
             (None, None) => Err(SpecError::Empty),
         };
         r.map_err(spec_failure)?;
+        let (specs, _) = l.parse().map_err(spec_failure)?;
+        check_compilable(&l.items, &specs)?;
         Ok(l)
     }
 }
@@ -336,10 +340,14 @@ fn open_failure(e: &LogError, salvage: bool) -> String {
 fn parse_pair(s: &str, what: &str) -> Result<Vec<u32>, Failure> {
     s.split(',')
         .map(|p| {
-            p.trim().parse::<u32>().map_err(|_| {
-                bad_input(format!(
+            p.trim().parse::<u32>().map_err(|e| match e.kind() {
+                std::num::IntErrorKind::PosOverflow => bad_input(format!(
+                    "{what} `{s}`: `{p}` is too large (at most {})",
+                    u32::MAX
+                )),
+                _ => bad_input(format!(
                     "{what} `{s}`: `{p}` is not a non-negative whole number"
-                ))
+                )),
             })
         })
         .collect()
@@ -350,6 +358,39 @@ fn dialect_name(d: Dialect) -> &'static str {
         Dialect::VRay => "vray",
         Dialect::Osl => "osl",
     }
+}
+
+/// An expression shortened for quoting in a message.
+fn quoted_expr(text: &str) -> String {
+    const MAX: usize = 60;
+    match text.char_indices().nth(MAX) {
+        None => text.to_string(),
+        Some((i, _)) => format!("{}…", &text[..i]),
+    }
+}
+
+/// Compiles each expression over its own labels before any log is read, so that one too
+/// large for any log is the usage error (exit 2) it is, quoted, not one failure per log.
+fn check_compilable(items: &[NamedExpr], specs: &[LpeSpec]) -> Result<(), Failure> {
+    let opts = CompileOptions {
+        lint: false,
+        ..CompileOptions::default()
+    };
+    for (item, spec) in items.iter().zip(specs) {
+        let mut alphabet = Alphabet::new();
+        pathlog::lpe::add_labels_of(&spec.expr, &mut alphabet);
+        for l in spec.lights.iter().flatten() {
+            alphabet.lights.intern(l);
+        }
+        let quoted = LpeSpec {
+            name: quoted_expr(&item.text),
+            ..spec.clone()
+        };
+        if let Err(e) = LpeSet::compile(std::slice::from_ref(&quoted), &alphabet, &opts) {
+            return Err(bad_input(e.to_string()));
+        }
+    }
+    Ok(())
 }
 
 fn compile_one(
@@ -433,9 +474,56 @@ struct LogOutcome {
     write_seconds: f64,
 }
 
+/// Where `p` is on disk, for comparing paths: canonical if it exists, else its canonical
+/// folder joined with its file name (an output need not exist yet).
+fn file_identity(p: &Path) -> Option<PathBuf> {
+    if let Ok(c) = p.canonicalize() {
+        return Some(c);
+    }
+    let name = p.file_name()?;
+    let parent = match p.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    parent.canonicalize().ok().map(|d| d.join(name))
+}
+
+/// A usage error when an image would be written over one of the logs or its index.
+fn refuse_overwriting_inputs(logs: &[PathBuf], outs: &[PathBuf]) -> Result<(), Failure> {
+    let mut inputs = Vec::new();
+    for log in logs {
+        let sidecar = pathlog::log::index::sidecar_path(log);
+        for (input, what) in [(log, "the log"), (&sidecar, "the index of log")] {
+            if let Some(id) = file_identity(input) {
+                inputs.push((id, what, log));
+            }
+        }
+    }
+    for out in outs {
+        let Some(id) = file_identity(out) else {
+            continue;
+        };
+        if let Some((_, what, log)) = inputs.iter().find(|(i, _, _)| *i == id) {
+            return Err(bad_input(format!(
+                "the image {} would overwrite {what} {}: choose another --out or --out-dir",
+                out.display(),
+                log.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The light select given by `--lights`: empty names (`--lights ''`, `--lights ','`) are
+/// dropped, and no name left means every light, as `lights = []` in an LPE file does.
+pub fn light_select(names: &[String]) -> Option<Vec<String>> {
+    let names: Vec<String> = names.iter().filter(|n| !n.is_empty()).cloned().collect();
+    (!names.is_empty()).then_some(names)
+}
+
 pub fn run_eval(a: EvalArgs) -> Result<(), Failure> {
     let dialect: Dialect = a.dialect.into();
-    let lights = (!a.lights.is_empty()).then(|| a.lights.clone());
+    let lights = light_select(&a.lights);
     let mut list = ExprList::new();
     for e in &a.lpes {
         list.add_expr_arg(e, dialect, lights.clone())
@@ -451,6 +539,7 @@ pub fn run_eval(a: EvalArgs) -> Result<(), Failure> {
             .map_err(spec_failure)?;
     }
     let (specs, parse_warnings) = list.parse().map_err(spec_failure)?;
+    check_compilable(&list.items, &specs)?;
     if let Some(0) = a.jobs {
         return Err(bad_input("--jobs must be at least 1".into()));
     }
@@ -488,6 +577,7 @@ pub fn run_eval(a: EvalArgs) -> Result<(), Failure> {
         }
         _ => return Err(bad_input("give --out OUT.exr or --out-dir DIR".into())),
     };
+    refuse_overwriting_inputs(&a.logs, &outs)?;
     print_warnings(&parse_warnings);
 
     let mut builder = rayon::ThreadPoolBuilder::new();
@@ -1039,6 +1129,13 @@ pub fn run_explain(a: ExplainArgs) -> Result<(), Failure> {
 // strings
 
 pub fn run_strings(a: StringsArgs) -> Result<(), Failure> {
+    if !a.expr.given() && !a.expr.lights.is_empty() {
+        return Err(bad_input(
+            "--lights is the light select of an expression: give --lpe or --preset too \
+             (e.g. --lpe 'C.*L' for every path ending at those lights)"
+                .into(),
+        ));
+    }
     let list = if a.expr.given() {
         Some(a.expr.list()?)
     } else {

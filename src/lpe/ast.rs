@@ -39,7 +39,9 @@ impl Span {
 }
 
 /// The two dialects pathlog reads.
+/// Serialised as `vray` and `osl`, the names `--dialect` and LPE files use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Dialect {
     /// V-Ray compatible (default): `'mx'` is material `x`, a label after an atom qualifies it.
     #[default]
@@ -314,7 +316,7 @@ fn write_regex(f: &mut impl fmt::Write, r: &Regex, d: Dialect) -> fmt::Result {
 }
 
 /// Writes an event pattern: one term as `<…>`, several as a set `[<…> <…>]`.
-fn write_event_pat(f: &mut impl fmt::Write, p: &EventPat, d: Dialect) -> fmt::Result {
+pub fn write_event_pat(f: &mut impl fmt::Write, p: &EventPat, d: Dialect) -> fmt::Result {
     if p.terms.len() == 1 {
         return write_term(f, &p.terms[0], d);
     }
