@@ -667,3 +667,49 @@ fn a_batch_writes_what_each_log_alone_writes() {
         }
     }
 }
+
+#[test]
+fn a_damaged_index_block_falls_back_to_the_log() {
+    let dir = TempDir::new("cli-index-damaged");
+    let log = dir.path("d.plog");
+    coherent_log(7, 5, 0).write(&log);
+    let o = pathlog(&["index", s(&log)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Flip the first byte of index block 0's payload (its segment directory): the index
+    // still opens (headers intact), the block fails its CRC when read.
+    let pidx = dir.path("d.plog.pidx");
+    let mut b = std::fs::read(&pidx).unwrap();
+    let footer = b.len() - 64;
+    let block0 = u64::from_le_bytes(b[footer + 24..footer + 32].try_into().unwrap()) as usize;
+    b[block0 + 64] ^= 1;
+    std::fs::write(&pidx, &b).unwrap();
+    let eval = |mode: &str, out: &str| {
+        pathlog(&[
+            "eval",
+            s(&log),
+            "--preset",
+            "gi",
+            "--beauty",
+            "--index",
+            mode,
+            "--out",
+            s(&dir.path(out)),
+        ])
+    };
+    let o = eval("auto", "auto.exr");
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("d.plog.pidx"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("evaluated from the log alone"),
+        "{}",
+        stderr(&o)
+    );
+    let o = eval("off", "off.exr");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let a = read_exr(&dir.path("auto.exr")).unwrap();
+    let f = read_exr(&dir.path("off.exr")).unwrap();
+    assert_eq!(a.channels, f.channels);
+    let o = eval("require", "require.exr");
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("checksum mismatch"), "{}", stderr(&o));
+}

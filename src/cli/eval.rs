@@ -621,7 +621,18 @@ fn eval_one(
     let mut ev = match &index {
         Some(ix) => {
             let matches = NodeMatches::build(&prepared.set, reader.trie());
-            eval::evaluate_indexed(&reader, ix, &prepared.set, &matches, &eval_opts)
+            match eval::evaluate_indexed(&reader, ix, &prepared.set, &matches, &eval_opts) {
+                // A damaged index block is found only when read: the index is derived data,
+                // so `auto` evaluates from the log alone (docs/log-format.md §10).
+                Err(EvalError::Log(e))
+                    if a.index == IndexMode::Auto
+                        && e.path.as_deref() == Some(&*ix.path().display().to_string()) =>
+                {
+                    notes.push(format!("{e}; evaluated from the log alone"));
+                    eval::evaluate(&reader, &prepared.set, &eval_opts)
+                }
+                r => r,
+            }
         }
         None => eval::evaluate(&reader, &prepared.set, &eval_opts),
     }
