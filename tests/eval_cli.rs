@@ -713,3 +713,47 @@ fn a_damaged_index_block_falls_back_to_the_log() {
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
     assert!(stderr(&o).contains("checksum mismatch"), "{}", stderr(&o));
 }
+
+/// The golden zstd log with its second block's payload corrupt (footer and index intact).
+fn golden_with_block_1_corrupt(dir: &TempDir) -> std::path::PathBuf {
+    let golden = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/log/golden-v1-aggregated-f32-zstd1.plog");
+    let mut b = std::fs::read(golden).unwrap();
+    let u64_at = |b: &[u8], at: usize| u64::from_le_bytes(b[at..at + 8].try_into().unwrap());
+    let block0 = u64_at(&b, b.len() - 64 + 24) as usize;
+    let block1 = (block0 + 64 + u64_at(&b, block0 + 32) as usize).div_ceil(64) * 64;
+    assert_eq!(&b[block1..block1 + 4], b"PLBK");
+    b[block1 + 164] ^= 1;
+    let p = dir.path("g1.plog");
+    std::fs::write(&p, &b).unwrap();
+    p
+}
+
+#[test]
+fn salvage_skips_a_corrupt_block_of_a_log_that_opens_strictly() {
+    let dir = TempDir::new("cli-salvage-block");
+    let log = golden_with_block_1_corrupt(&dir);
+    let out = dir.path("g1.exr");
+    let o = pathlog(&["eval", s(&log), "--preset", "gi", "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("checksum mismatch"), "{}", stderr(&o));
+    let o = pathlog(&[
+        "eval",
+        "--json",
+        s(&log),
+        "--preset",
+        "gi",
+        "--salvage",
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    let l = &v["logs"][0];
+    assert_eq!(l["salvaged"], true);
+    assert!(l["missing_pixels"]["count"].as_u64().unwrap() > 0, "{l}");
+    for cmd in ["explain", "strings"] {
+        let o = pathlog(&[cmd, s(&log), "--preset", "gi", "--salvage"]);
+        assert_eq!(o.status.code(), Some(0), "{cmd}: {}", stderr(&o));
+    }
+}

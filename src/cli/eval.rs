@@ -313,9 +313,11 @@ fn print_warnings(warnings: &[Warning]) {
     }
 }
 
-/// Opens a log strictly; with `salvage`, falls back to salvaging it.
+/// Opens a log strictly; with `salvage`, falls back to salvaging it, and checks the blocks
+/// of a log that opens strictly (a damaged block is found only when read).
 fn open_log(path: &Path, salvage: bool) -> Result<(LogReader, Option<SalvageReport>), LogError> {
     match LogReader::open(path) {
+        Ok(r) if salvage => Ok(r.salvage_blocks()),
         Ok(r) => Ok((r, None)),
         Err(e) if salvage => match LogReader::open_salvage(path) {
             Ok((r, rep)) => Ok((r, Some(rep))),

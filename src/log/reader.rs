@@ -1008,6 +1008,48 @@ impl LogReader {
         Ok((front, kept, headers, report))
     }
 
+    /// Salvage of a log that opened strictly: decodes every block in parallel (payload CRC
+    /// and contents, as [`LogReader::block`]) and keeps the intact ones, so that a damaged
+    /// block inside an intact structure is skipped and reported as [`open_salvage`] would.
+    /// Returns the reader unchanged and no report when every block is intact; otherwise a
+    /// salvaged reader (no longer strict: its index, if any, does not apply).
+    ///
+    /// [`open_salvage`]: LogReader::open_salvage
+    pub fn salvage_blocks(mut self) -> (LogReader, Option<SalvageReport>) {
+        let damaged: Vec<(usize, LogError)> = (0..self.blocks.len())
+            .into_par_iter()
+            .filter_map(|i| self.block(i).err().map(|e| (i, e)))
+            .collect();
+        if damaged.is_empty() {
+            return (self, None);
+        }
+        let mut keep = vec![true; self.blocks.len()];
+        let damaged: Vec<(u64, String)> = damaged
+            .into_iter()
+            .map(|(i, e)| {
+                keep[i] = false;
+                let h = &self.block_headers[i];
+                (
+                    self.blocks[i].offset,
+                    format!("block {}: {}", h.index, e.kind),
+                )
+            })
+            .collect();
+        let mut k = keep.iter();
+        self.blocks.retain(|_| *k.next().unwrap_or(&true));
+        let mut k = keep.iter();
+        self.block_headers.retain(|_| *k.next().unwrap_or(&true));
+        self.layout = None;
+        let intact_pixels: u64 = self.blocks.iter().map(|b| u64::from(b.n_pixels)).sum();
+        let report = SalvageReport {
+            intact_blocks: self.blocks.len(),
+            damaged,
+            footer_ok: true,
+            missing_pixels: self.header.counts.pixels.saturating_sub(intact_pixels),
+        };
+        (self, Some(report))
+    }
+
     fn located(&self, e: LogError) -> LogError {
         e.with_path(path_string(&self.path))
     }
