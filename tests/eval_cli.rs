@@ -757,3 +757,44 @@ fn salvage_skips_a_corrupt_block_of_a_log_that_opens_strictly() {
         assert_eq!(o.status.code(), Some(0), "{cmd}: {}", stderr(&o));
     }
 }
+
+#[test]
+fn explain_and_strings_with_salvage_report_missing_pixels() {
+    let dir = TempDir::new("cli-salvage-missing");
+    let log = golden_with_block_1_corrupt(&dir);
+    let out = dir.path("g1.exr");
+    let o = pathlog(&[
+        "eval",
+        "--json",
+        s(&log),
+        "--preset",
+        "gi",
+        "--salvage",
+        "--out",
+        s(&out),
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    let expected = v["logs"][0]["missing_pixels"].clone();
+    let count = expected["count"].as_u64().unwrap();
+    assert!(count > 0);
+    for cmd in ["explain", "strings"] {
+        let o = pathlog(&[cmd, s(&log), "--preset", "gi", "--salvage", "--json"]);
+        assert_eq!(o.status.code(), Some(0), "{cmd}: {}", stderr(&o));
+        let j: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+        assert_eq!(j["salvaged"], true, "{cmd}");
+        assert_eq!(j["missing_pixels"], expected, "{cmd}");
+        let o = pathlog(&[cmd, s(&log), "--preset", "gi", "--salvage"]);
+        assert!(
+            stdout(&o).contains(&format!("missing: {count} pixels")),
+            "{cmd}: {}",
+            stdout(&o)
+        );
+        // An intact log says nothing of missing pixels.
+        let golden = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/data/log/golden-v1-aggregated-f32-zstd1.plog");
+        let o = pathlog(&[cmd, s(&golden), "--preset", "gi", "--salvage", "--json"]);
+        let j: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+        assert_eq!(j["salvaged"], false, "{cmd}");
+        assert!(j.get("missing_pixels").is_none(), "{cmd}");
+    }
+}

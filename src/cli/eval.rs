@@ -808,29 +808,41 @@ fn report_text(log: &Path, r: &Result<LogOutcome, String>, items: &[NamedExpr], 
         );
     }
     if ev.salvaged || ev.missing.count > 0 {
-        let ranges: Vec<String> = ev
-            .missing
-            .ranges
-            .iter()
-            .take(8)
-            .map(|(lo, hi)| format!("{lo}..={hi}"))
-            .collect();
         let _ = writeln!(
             out,
-            "  missing: {} pixels (black in every layer){}{}",
-            ev.missing.count,
-            if ranges.is_empty() {
-                String::new()
-            } else {
-                format!("; pixel ids {}", ranges.join(", "))
-            },
-            if ev.missing.ranges.len() > 8 {
-                ", …"
-            } else {
-                ""
-            }
+            "  {}",
+            missing_line(&ev.missing, "black in every layer")
         );
     }
+}
+
+/// `missing: N pixels (WHY); pixel ids a..=b, …` (the first 8 ranges).
+fn missing_line(missing: &MissingPixels, why: &str) -> String {
+    let ranges: Vec<String> = missing
+        .ranges
+        .iter()
+        .take(8)
+        .map(|(lo, hi)| format!("{lo}..={hi}"))
+        .collect();
+    format!(
+        "missing: {} pixels ({why}){}{}",
+        missing.count,
+        if ranges.is_empty() {
+            String::new()
+        } else {
+            format!("; pixel ids {}", ranges.join(", "))
+        },
+        if missing.ranges.len() > 8 {
+            ", …"
+        } else {
+            ""
+        }
+    )
+}
+
+/// The pixels a salvaged log lost (`None` for a log read whole).
+fn salvage_missing(reader: &LogReader) -> Option<MissingPixels> {
+    reader.is_salvaged().then(|| eval::missing_pixels(reader))
 }
 
 fn log_json<'a>(
@@ -941,6 +953,7 @@ pub fn run_explain(a: ExplainArgs) -> Result<(), Failure> {
         EvalError::Usage { .. } => bad_input(e.to_string()),
         other => eval_failure(&other),
     })?;
+    let missing = salvage_missing(&reader);
     let mut out = std::io::stdout().lock();
     if a.json {
         #[derive(Serialize)]
@@ -948,6 +961,9 @@ pub fn run_explain(a: ExplainArgs) -> Result<(), Failure> {
             log: String,
             expression: &'a str,
             lights: Option<&'a [String]>,
+            salvaged: bool,
+            #[serde(skip_serializing_if = "Option::is_none")]
+            missing_pixels: Option<&'a MissingPixels>,
             #[serde(flatten)]
             explanation: &'a eval::AreaExplanation,
         }
@@ -956,6 +972,8 @@ pub fn run_explain(a: ExplainArgs) -> Result<(), Failure> {
             log: a.log.display().to_string(),
             expression: &item.text,
             lights: item.lights.as_deref(),
+            salvaged: missing.is_some(),
+            missing_pixels: missing.as_ref(),
             explanation: &ex,
         };
         let _ = writeln!(
@@ -1045,6 +1063,9 @@ pub fn run_explain(a: ExplainArgs) -> Result<(), Failure> {
         "captured {share:.2}% of the energy ({:.4e} of {:.4e}); {} of {} strings matched",
         ex.captured_energy, ex.total_energy, ex.strings_matched, ex.strings
     );
+    if let Some(m) = &missing {
+        let _ = writeln!(out, "{}", missing_line(m, "not in the figures above"));
+    }
     Ok(())
 }
 
@@ -1075,6 +1096,7 @@ pub fn run_strings(a: StringsArgs) -> Result<(), Failure> {
         a.sort.into(),
         a.top,
     );
+    let missing = salvage_missing(&reader);
     let mut out = std::io::stdout().lock();
     if a.json {
         #[derive(Serialize)]
@@ -1082,12 +1104,17 @@ pub fn run_strings(a: StringsArgs) -> Result<(), Failure> {
             log: String,
             #[serde(skip_serializing_if = "Option::is_none")]
             expression: Option<&'a str>,
+            salvaged: bool,
+            #[serde(skip_serializing_if = "Option::is_none")]
+            missing_pixels: Option<&'a MissingPixels>,
             #[serde(flatten)]
             report: &'a eval::StringsReport,
         }
         let j = StringsJson {
             log: a.log.display().to_string(),
             expression: list.as_ref().map(|l| l.items[0].text.as_str()),
+            salvaged: missing.is_some(),
+            missing_pixels: missing.as_ref(),
             report: &report,
         };
         let _ = writeln!(
@@ -1134,6 +1161,9 @@ pub fn run_strings(a: StringsArgs) -> Result<(), Failure> {
                 report.strings, report.entries
             );
         }
+    }
+    if let Some(m) = &missing {
+        let _ = writeln!(out, "{}", missing_line(m, "not in the figures above"));
     }
     Ok(())
 }
