@@ -798,3 +798,40 @@ fn explain_and_strings_with_salvage_report_missing_pixels() {
         assert!(j.get("missing_pixels").is_none(), "{cmd}");
     }
 }
+
+#[test]
+fn an_image_too_large_to_allocate_is_an_error_not_an_abort() {
+    let dir = TempDir::new("cli-huge-image");
+    let log = dir.path("huge.plog");
+    let mut t = TestLog::new(256, 256, 0);
+    t.add(0, 0, "C<RD'floor'><L'key'>", [1.0, 2.0, 3.0]);
+    t.write(&log);
+    // Forge a 65535 × 65535 header (3-byte varints, as 256 takes) with valid CRCs: a
+    // 51.5 GB image, which `vec!` aborted on.
+    let mut b = std::fs::read(&log).unwrap();
+    let (frame, start) = (64, 96);
+    assert_eq!(&b[start..start + 6], &[0xFB, 0, 1, 0xFB, 0, 1]);
+    b[start..start + 6].copy_from_slice(&[0xFB, 0xFF, 0xFF, 0xFB, 0xFF, 0xFF]);
+    let stored = u64::from_le_bytes(b[frame + 8..frame + 16].try_into().unwrap()) as usize;
+    let crc = crc32fast::hash(&b[start..start + stored]);
+    b[frame + 24..frame + 28].copy_from_slice(&crc.to_le_bytes());
+    let crc = crc32fast::hash(&b[frame..frame + 28]);
+    b[frame + 28..frame + 32].copy_from_slice(&crc.to_le_bytes());
+    std::fs::write(&log, &b).unwrap();
+    assert!(pathlog(&["verify", s(&log)]).status.success());
+    let o = pathlog(&[
+        "eval",
+        s(&log),
+        "--preset",
+        "gi",
+        "--out",
+        s(&dir.path("huge.exr")),
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(
+        e.contains("huge.plog: cannot allocate 51538034700 bytes"),
+        "{e}"
+    );
+    assert!(e.contains("65535 × 65535"), "{e}");
+}

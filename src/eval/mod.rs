@@ -94,6 +94,19 @@ pub enum EvalError {
     /// out of range).
     #[error("{log}: {detail}")]
     Usage { log: String, detail: String },
+    /// An image the log's header asks for cannot be allocated (a forged or corrupt header
+    /// can claim up to 2^32 - 1 pixels).
+    #[error(
+        "{log}: cannot allocate {bytes} bytes for the {width} × {height} image of layer \
+         `{layer}` (the log's header gives the image size)"
+    )]
+    TooLarge {
+        log: String,
+        layer: String,
+        width: u32,
+        height: u32,
+        bytes: u64,
+    },
 }
 
 /// How pixel values are formed from a pixel's entries.
@@ -667,6 +680,27 @@ pub struct IndexUse {
     pub pixels_from_log: u64,
 }
 
+/// A zeroed image of the log's size, or [`EvalError::TooLarge`] when it cannot be allocated
+/// (`vec!` would abort the process).
+fn zeroed_image(reader: &LogReader, layer: &str) -> Result<Vec<[f32; 3]>, EvalError> {
+    let npix = reader.image_pixels() as usize;
+    // The probe is released at once: `vec!` then allocates zeroed memory, whose pages stay
+    // untouched until a block writes them (a second pass of writing zeros would not).
+    let mut probe: Vec<[f32; 3]> = Vec::new();
+    if probe.try_reserve_exact(npix).is_err() {
+        let info = &reader.header().info;
+        return Err(EvalError::TooLarge {
+            log: log_name(reader),
+            layer: layer.to_string(),
+            width: info.width,
+            height: info.height,
+            bytes: npix as u64 * std::mem::size_of::<[f32; 3]>() as u64,
+        });
+    }
+    drop(probe);
+    Ok(vec![[0.0f32; 3]; npix])
+}
+
 /// The per-block work of an evaluation: fills the block's image slices, returns its figures
 /// (given what the pass's `prepare` made).
 type BlockFn<'a, T> =
@@ -695,23 +729,26 @@ fn run_pass<T: Send + Sync>(
     // block clears its part of those; fresh images are zero (`None`).
     type Image = (Vec<[f32; 3]>, Option<Vec<(u32, u32)>>);
     let (images, (prepared, paths)) = rayon::join(
-        || -> Vec<Image> {
+        || -> Result<Vec<Image>, EvalError> {
             (0..=k)
                 .map(|i| {
                     if i < k || opts.beauty_image {
                         let name = if i < k { set.name(i) } else { "beauty" };
-                        match opts.images.as_ref().and_then(|p| p.take(npix, name)) {
-                            Some(v) => (v.pixels, Some(v.nonzero)),
-                            None => (vec![[0.0f32; 3]; npix], None),
-                        }
+                        Ok(
+                            match opts.images.as_ref().and_then(|p| p.take(npix, name)) {
+                                Some(v) => (v.pixels, Some(v.nonzero)),
+                                None => (zeroed_image(reader, name)?, None),
+                            },
+                        )
                     } else {
-                        (Vec::new(), None)
+                        Ok((Vec::new(), None))
                     }
                 })
                 .collect()
         },
         || (prepare(), matches.paths_matched(reader.trie())),
     );
+    let images = images?;
     let index = index(&prepared);
 
     // Cut every image into one disjoint slice per block (blocks are in pixel order).
