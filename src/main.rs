@@ -19,6 +19,9 @@ use pathlog::lpe::{self, CompileOptions, Dialect, LpeSet, LpeSpec, presets};
 
 /// Exit status for malformed input (expression, path, preset name).
 const EXIT_BAD_INPUT: u8 = 2;
+/// `verify`'s text lists at most this many damaged regions of a salvage (a forged file can
+/// have one every 64 bytes); `--json` lists them all.
+const MAX_DAMAGED_LINES: usize = 20;
 
 #[derive(Parser)]
 #[command(
@@ -1197,8 +1200,19 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
                             h.index, b.offset, b.first_pixel, b.last_pixel, b.n_pixels, b.n_entries
                         ));
                     }
-                    for (off, why) in &s.damaged {
+                    for (off, why) in s.damaged.iter().take(MAX_DAMAGED_LINES) {
                         text.push(format!("  damaged: at byte {off}: {why}"));
+                    }
+                    if let Some(rest) = s.damaged.get(MAX_DAMAGED_LINES..) {
+                        if let (Some(first), Some(last)) = (rest.first(), rest.last()) {
+                            text.push(format!(
+                                "  … {} more damaged regions, bytes {}..={} (--json lists \
+                                 them all)",
+                                rest.len(),
+                                first.0,
+                                last.0
+                            ));
+                        }
                     }
                     text.push(format!("missing pixels: {} of {pixels}", s.missing_pixels));
                     report.blocks_checked = s.intact_blocks + s.damaged.len();

@@ -65,6 +65,51 @@ pub struct LogReader {
     layout: Option<Layout>,
 }
 
+/// CRCs of a file's prefixes every [`PrefixCrcs::STRIDE`] bytes, computed as far as asked:
+/// the CRC of any byte range then costs at most two strides of hashing and one combine,
+/// however long the range. Salvage checks a candidate block's payload CRC with it, so that a
+/// forged header at every 64 bytes, each claiming a payload to the end of the file, costs a
+/// linear walk instead of one CRC of the rest of the file per candidate.
+struct PrefixCrcs<'a> {
+    bytes: &'a [u8],
+    /// `at[i]`: the CRC of `bytes[..STRIDE · i]`.
+    at: Vec<u32>,
+}
+
+impl<'a> PrefixCrcs<'a> {
+    const STRIDE: usize = 4096;
+
+    fn new(bytes: &'a [u8]) -> PrefixCrcs<'a> {
+        PrefixCrcs { bytes, at: vec![0] }
+    }
+
+    /// The CRC of `bytes[..end]`.
+    fn prefix(&mut self, end: usize) -> u32 {
+        let i = end / Self::STRIDE;
+        while self.at.len() <= i {
+            let k = self.at.len() - 1;
+            let mut h = crc32fast::Hasher::new_with_initial(self.at[k]);
+            h.update(&self.bytes[k * Self::STRIDE..(k + 1) * Self::STRIDE]);
+            self.at.push(h.finalize());
+        }
+        let mut h = crc32fast::Hasher::new_with_initial(self.at[i]);
+        h.update(&self.bytes[i * Self::STRIDE..end]);
+        h.finalize()
+    }
+
+    /// The CRC of `bytes[range]`: CRC(a‖b) = CRC(a) shifted by |b| zero bytes, xor CRC(b).
+    fn range(&mut self, range: Range<usize>) -> u32 {
+        let before = self.prefix(range.start);
+        let through = self.prefix(range.end);
+        let mut shifted = crc32fast::Hasher::new_with_initial_len(before, range.start as u64);
+        shifted.combine(&crc32fast::Hasher::new_with_initial_len(
+            0,
+            range.len() as u64,
+        ));
+        through ^ shifted.finalize()
+    }
+}
+
 /// The section offsets of a strictly opened log, for the padding checks of `verify`.
 #[derive(Debug, Clone, Copy)]
 struct Layout {
@@ -893,6 +938,7 @@ impl LogReader {
         let mut headers: Vec<BlockHeader> = Vec::new();
         let mut damaged: Vec<(u64, String)> = Vec::new();
         let mut in_damage = false;
+        let mut crcs = PrefixCrcs::new(b);
         let mut off = align_up(front.trie_end);
         while off < stop {
             let at = off as usize;
@@ -923,7 +969,25 @@ impl LogReader {
             }
             match BlockHeader::from_bytes(&rest[..BLOCK_HEADER_LEN], off) {
                 Ok(h) => {
-                    let verdict = BlockView::decode(rest, off, front.image_pixels, n_nodes)
+                    // The payload CRC first, in O(1): only a block that passes it is decoded.
+                    let payload = at + BLOCK_HEADER_LEN
+                        ..(at + BLOCK_HEADER_LEN).saturating_add(h.stored_len as usize);
+                    let crc_checked = if payload.end <= stop as usize {
+                        let computed = crcs.range(payload);
+                        if computed == h.payload_crc {
+                            Ok(())
+                        } else {
+                            let stored = h.payload_crc;
+                            Err(
+                                LogError::new(LogErrorKind::BadCrc { stored, computed }, off)
+                                    .in_block(h.index),
+                            )
+                        }
+                    } else {
+                        Ok(())
+                    };
+                    let verdict = crc_checked
+                        .and_then(|()| BlockView::decode(rest, off, front.image_pixels, n_nodes))
                         .and_then(|_| check_block_header(&h, header, front.image_pixels, off))
                         .and_then(|()| {
                             let bad =
@@ -1658,6 +1722,67 @@ mod tests {
             }
         }
         let _ = std::fs::remove_dir_all(tmp("flip"));
+    }
+
+    #[test]
+    fn range_crcs_equal_direct_crcs() {
+        let bytes: Vec<u8> = (0..3 * PrefixCrcs::STRIDE as u32 + 77)
+            .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+            .collect();
+        let mut crcs = PrefixCrcs::new(&bytes);
+        let n = bytes.len();
+        for (a, b) in [
+            (0, 0),
+            (0, n),
+            (64, 64),
+            (64, 4160),
+            (4095, 4097),
+            (100, n),
+            (8192, n),
+        ] {
+            assert_eq!(crcs.range(a..b), crc32(&bytes[a..b]), "{a}..{b}");
+        }
+    }
+
+    #[test]
+    fn salvage_of_forged_headers_everywhere_is_linear() {
+        // A header at every 64 bytes after the trie, each claiming a payload to the end of
+        // the file with a wrong CRC: every one is damaged, and checking each used to hash the
+        // rest of the file (quadratic: seconds for a few MB).
+        let built = build(BlockCodec::Raw, ColourCodec::F32, LogMode::Aggregated);
+        let front_end = built.block_offsets[0] as usize;
+        let mut b = built.bytes[..front_end].to_vec();
+        let n = 1 << 16;
+        let len = front_end + n * 64;
+        for k in 0..n {
+            let off = front_end + k * 64;
+            let h = BlockHeader {
+                index: k as u32,
+                codec: 0,
+                colour: 0,
+                mode: 0,
+                node_width: 2,
+                n_pixels: 1,
+                n_entries: 1,
+                first_pixel: 0,
+                last_pixel: 0,
+                stored_len: (len - off - BLOCK_HEADER_LEN) as u64,
+                raw_len: 0,
+                n_escapes: 0,
+                pixel_col_len: 3,
+                payload_crc: 0,
+            };
+            b.extend_from_slice(&h.to_bytes());
+        }
+        let t = std::time::Instant::now();
+        let (_, kept, _, rep) = LogReader::parse_salvage(&b).unwrap();
+        let took = t.elapsed();
+        assert!(kept.is_empty());
+        assert_eq!(rep.damaged.len(), n);
+        assert!(
+            took < std::time::Duration::from_secs(2),
+            "salvage of a {len}-byte file took {took:?}"
+        );
     }
 
     #[test]
