@@ -104,7 +104,10 @@ node ids, entry order), and the header's counts against what the blocks hold.\n\
 Prints `ok: N blocks, M entries` and exits 0 if the log is intact. Otherwise lists every \
 problem with the block and byte offset where it was found and exits 1. If the log cannot \
 even be opened (a truncated file, a damaged index or footer), it is salvaged: the blocks \
-that are still intact are listed with their pixel ranges, and the number of pixels lost.",
+that are still intact are listed with their pixel ranges, and the number of pixels lost.\n\n\
+A path-space index beside the log (`LOG.pidx`) is checked too, against the log. It is derived \
+data: a stale or damaged index is reported as a warning (`index.ok` false in --json) and does \
+not change the exit status; rebuild it with `pathlog index` or delete it.",
         after_help = "Examples:\n  pathlog verify frame.plog\n  pathlog verify --json frame.plog\n\n\
 Exit status: 0 intact, 1 damaged or unreadable, 2 malformed command line."
     )]
@@ -1156,9 +1159,10 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
                 if problems.is_empty() {
                     text.push(format!("index ok: {ix_shown}"));
                 } else {
-                    report.ok = false;
+                    // The index is derived data: a stale or damaged one is a warning, the
+                    // log's verdict (and the exit status) is the log's own.
                     text.push(format!(
-                        "FAILED: index {ix_shown}: {} problem{} (eval ignores it; rebuild it \
+                        "warning: index {ix_shown}: {} problem{} (eval ignores it; rebuild it \
                          with `pathlog index` or delete it)",
                         problems.len(),
                         if problems.len() == 1 { "" } else { "s" }

@@ -603,10 +603,19 @@ fn index_is_built_used_by_eval_and_ignored_when_stale() {
     assert!(warnings.contains("stale index"), "{warnings}");
     let e = require_fails("y.exr");
     assert!(e.contains("stale index"), "{e}");
+    // verify: the log is intact, its stale index (derived data) only a warning.
     let o = pathlog(&["verify", "--json", s(&log)]);
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(0));
     let j: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("json");
+    assert_eq!(j["ok"], true);
     assert_eq!(j["index"]["ok"], false);
+    assert!(
+        j["index"]["problems"].to_string().contains("stale index"),
+        "{j}"
+    );
+    let o = pathlog(&["verify", s(&log)]);
+    assert_eq!(o.status.code(), Some(0));
+    assert!(stdout(&o).contains("warning: index"), "{}", stdout(&o));
 
     // Bad depth is bad input; a missing log fails with exit 1.
     assert_eq!(
