@@ -1736,3 +1736,35 @@ fn info_and_verify_help_explain_with_examples() {
     let o = pathlog(&["info", "/nonexistent/x.plog"]);
     assert_eq!(o.status.code(), Some(1));
 }
+
+#[test]
+fn an_entry_on_the_root_node_fails_verify() {
+    let dir = TempDir::new("root-entry");
+    let (alphabet, paths) = scene();
+    let path = dir.path("root.plog");
+    let info = RenderInfo {
+        width: 2,
+        height: 1,
+        spp: 1,
+        sample_range: (0, 1),
+        ..RenderInfo::default()
+    };
+    let writer = LogWriter::create(&path, info, &alphabet, WriterOptions::default()).unwrap();
+    let node = writer.trie().path(paths[2].events());
+    let mut b = writer.new_block();
+    b.add(PixelId(0), node, 0, [1.0; 3]);
+    b.add(PixelId(1), NodeId::ROOT, 0, [2.0; 3]);
+    b.add_samples(PixelId(0), 1);
+    b.add_samples(PixelId(1), 1);
+    writer.submit(b).unwrap();
+    writer.finish().unwrap();
+    let v = LogReader::open(&path).unwrap().verify();
+    assert!(!v.ok);
+    assert!(
+        v.problems.iter().any(|p| p
+            .to_string()
+            .contains("pixel (1, 0) has an entry on node 0")),
+        "{:?}",
+        v.problems
+    );
+}

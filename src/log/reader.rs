@@ -38,7 +38,7 @@ use crate::log::format::{
     FRAME_LEN, Footer, LogHeader, LogMode, MAGIC, PREAMBLE_LEN, SECTION_HEADER, SECTION_INDEX,
     SECTION_TRIE, SectionFrame, VERSION, ValuePolicy, align_up, crc32, u32_at, u64_at,
 };
-use crate::log::trie::PathTrie;
+use crate::log::trie::{NodeId, PathTrie};
 
 /// Offset of the header section (right after the padded preamble).
 const HEADER_OFFSET: u64 = ALIGN;
@@ -1276,6 +1276,24 @@ impl LogReader {
             // sample) non-decreasing (a path may contribute twice within one sample).
             if let Err(m) = v.check_sorted() {
                 problems.push(LogError::inconsistent(m, e.offset).in_block(v.header.index));
+            }
+            // Node 0 is the root, the empty path: no light arrives along it.
+            if let Some(s) = v
+                .pixels
+                .iter()
+                .find(|s| s.len > 0 && v.node(s.start as usize) == NodeId::ROOT.0)
+            {
+                let (x, y) = s.pixel.xy(width);
+                problems.push(
+                    LogError::inconsistent(
+                        format!(
+                            "pixel ({x}, {y}) has an entry on node 0 (the trie's root, an empty \
+                             path)"
+                        ),
+                        e.offset,
+                    )
+                    .in_block(v.header.index),
+                );
             }
             if let Some((x0, y0, x1, y1)) = crop {
                 if let Some(s) = v.pixels.iter().find(|s| {
