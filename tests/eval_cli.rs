@@ -844,3 +844,33 @@ fn an_image_too_large_to_allocate_is_an_error_not_an_abort() {
     );
     assert!(e.contains("65535 × 65535"), "{e}");
 }
+
+#[test]
+fn a_missing_log_gets_no_salvage_hint() {
+    let dir = TempDir::new("cli-missing-log");
+    let none = dir.path("none.plog");
+    let o = pathlog(&[
+        "eval",
+        s(&none),
+        "--preset",
+        "gi",
+        "--out",
+        s(&dir.path("x.exr")),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("none.plog"), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("--salvage"), "{}", stderr(&o));
+    for cmd in ["explain", "strings"] {
+        let o = pathlog(&[cmd, s(&none), "--preset", "gi"]);
+        assert_eq!(o.status.code(), Some(1), "{cmd}");
+        assert!(!stderr(&o).contains("--salvage"), "{cmd}: {}", stderr(&o));
+    }
+    // A damaged log still gets it.
+    let cut = dir.path("cut.plog");
+    tiny_log(&cut);
+    let b = std::fs::read(&cut).unwrap();
+    std::fs::write(&cut, &b[..b.len() - 1]).unwrap();
+    let o = pathlog(&["strings", s(&cut)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("--salvage"), "{}", stderr(&o));
+}

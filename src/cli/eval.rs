@@ -14,7 +14,7 @@ use pathlog::eval::{
     Normalise, PixelRect, StringSort,
 };
 use pathlog::image::{self, Compression, ExrOptions, Layer};
-use pathlog::log::{LogError, LogReader, SalvageReport};
+use pathlog::log::{LogError, LogErrorKind, LogReader, SalvageReport};
 use pathlog::lpe::{Dialect, LpeSpec};
 
 use crate::{DialectArg, Failure, bad_input};
@@ -328,7 +328,8 @@ fn open_log(path: &Path, salvage: bool) -> Result<(LogReader, Option<SalvageRepo
 }
 
 fn open_failure(e: &LogError, salvage: bool) -> String {
-    if salvage {
+    // A file that cannot be read at all (missing, a folder, no permission) is not damaged.
+    if salvage || matches!(e.kind, LogErrorKind::Io(_)) {
         e.to_string()
     } else {
         format!("{e}\n(if the log is damaged or unfinished, --salvage evaluates its intact blocks)")
