@@ -460,3 +460,26 @@ fn reused_images_give_the_same_bits_as_fresh_ones() {
     assert!(pool.is_empty());
     assert_bits(&flat, &a, "one pooled image");
 }
+
+#[test]
+fn every_flipped_index_byte_is_caught_by_verify() {
+    // Padding included (the log's reader rejects non-zero padding too); only the reserved
+    // preamble bytes 12..16 are ignored.
+    let dir = TempDir::new("ix-every-byte");
+    let p = dir.path("r.plog");
+    random_log(6, 4, 10, 5).write(&p);
+    let r = LogReader::open(&p).unwrap();
+    let ix_path = sidecar_path(&p);
+    build_index(&r, 2, &ix_path, &|_| {}).unwrap();
+    let good = std::fs::read(&ix_path).unwrap();
+    for at in (0..good.len()).filter(|i| !(12..16).contains(i)) {
+        let mut bytes = good.clone();
+        bytes[at] ^= 0x20;
+        std::fs::write(&ix_path, &bytes).unwrap();
+        if let Ok(ix) = IndexReader::open(&ix_path, &r) {
+            let problems = ix.verify(&r);
+            assert!(!problems.is_empty(), "flip at byte {at} passed verify");
+            assert!(problems.iter().all(|e| e.to_string().contains(".pidx")));
+        }
+    }
+}

@@ -495,6 +495,8 @@ pub struct IndexReader {
     header: IndexHeader,
     keys: IndexKeys,
     blocks: Vec<BlockIndexEntry>,
+    /// The byte ranges between the structures, which must be zero (checked by `verify`).
+    padding: Vec<(u64, u64)>,
 }
 
 impl std::fmt::Debug for IndexReader {
@@ -517,20 +519,31 @@ impl IndexReader {
         let path = path.as_ref();
         let ps = path.display().to_string();
         let map = map_file(path).map_err(|e| e.with_path(ps.clone()))?;
-        let (header, keys, blocks) = Self::parse(&map, log).map_err(|e| e.with_path(ps))?;
+        let (header, keys, blocks, padding) =
+            Self::parse(&map, log).map_err(|e| e.with_path(ps))?;
         Ok(IndexReader {
             map,
             path: path.to_path_buf(),
             header,
             keys,
             blocks,
+            padding,
         })
     }
 
+    #[allow(clippy::type_complexity)]
     fn parse(
         b: &[u8],
         log: &LogReader,
-    ) -> Result<(IndexHeader, IndexKeys, Vec<BlockIndexEntry>), LogError> {
+    ) -> Result<
+        (
+            IndexHeader,
+            IndexKeys,
+            Vec<BlockIndexEntry>,
+            Vec<(u64, u64)>,
+        ),
+        LogError,
+    > {
         let n = b.len().min(8);
         if b[..n] != INDEX_MAGIC[..n] {
             return Err(LogError::new(LogErrorKind::BadMagic, 0));
@@ -562,7 +575,7 @@ impl IndexReader {
                 footer_offset,
             ));
         }
-        let (hb, _) = read_section(
+        let (hb, header_end) = read_section(
             b,
             HEADER_OFFSET,
             footer_offset,
@@ -607,7 +620,7 @@ impl IndexReader {
                 header.software
             )));
         }
-        let (ib, _) = read_section(
+        let (ib, index_end) = read_section(
             b,
             footer.index_offset,
             footer_offset,
@@ -627,6 +640,9 @@ impl IndexReader {
             ));
         }
         let mut prev_end = HEADER_OFFSET;
+        // The header's reserved bytes after its end, then the padding after each block.
+        let mut padding = vec![(PREAMBLE_LEN as u64, HEADER_OFFSET)];
+        let mut gap_from = header_end;
         for (i, (e, l)) in blocks.iter().zip(log.blocks()).enumerate() {
             let end = e.offset.checked_add(e.len);
             if !e.offset.is_multiple_of(ALIGN)
@@ -664,8 +680,13 @@ impl IndexReader {
                 ));
             }
             prev_end = align_up(e.offset + e.len);
+            padding.push((gap_from, e.offset));
+            gap_from = e.offset + e.len;
         }
-        Ok((header, keys, blocks))
+        padding.push((gap_from, footer.index_offset));
+        padding.push((index_end, footer_offset));
+        padding.retain(|&(start, end)| start < end);
+        Ok((header, keys, blocks, padding))
     }
 
     pub fn header(&self) -> &IndexHeader {
@@ -699,10 +720,24 @@ impl IndexReader {
 
     /// Checks every block completely, in parallel, against the log: payload CRC, contents,
     /// records sorted by key, and per pixel the same pixel id and sample count as the log's
-    /// and records summing exactly the log's entry count. Returns the problems found (empty:
-    /// intact), each naming the index file, block and offset.
+    /// and records summing exactly the log's entry count; and that the padding between the
+    /// structures is zero. Returns the problems found (empty: intact), each naming the index
+    /// file, block and offset, in file order.
     pub fn verify(&self, log: &LogReader) -> Vec<LogError> {
         let ps = self.path.display().to_string();
+        let mut padding_problems = Vec::new();
+        for &(start, end) in &self.padding {
+            if let Some(p) = self.map[start as usize..end as usize]
+                .iter()
+                .position(|&x| x != 0)
+            {
+                let at = start + p as u64;
+                padding_problems.push(
+                    LogError::inconsistent(format!("padding byte at {at} is not zero"), at)
+                        .with_path(ps.clone()),
+                );
+            }
+        }
         let results: Vec<Vec<LogError>> = (0..self.blocks.len())
             .into_par_iter()
             .map(|b| {
@@ -749,7 +784,10 @@ impl IndexReader {
                 problems
             })
             .collect();
-        results.into_iter().flatten().collect()
+        let mut problems: Vec<LogError> = results.into_iter().flatten().collect();
+        problems.extend(padding_problems);
+        problems.sort_by_key(|p| p.offset);
+        problems
     }
 
     /// Decodes block `i` (the log's block `i`, summed by key) and checks its payload CRC.
