@@ -808,6 +808,10 @@ fn run_info(a: InfoArgs) -> Result<(), Failure> {
         let mut f = log_failure(&e);
         f.message
             .push_str("\n(run `pathlog verify` on it for a full report)");
+        if a.json {
+            let message = f.message.trim_start_matches("error: ");
+            cli::print_json_open_error("path", &a.log, message);
+        }
         f
     })?;
     let h = reader.header();
@@ -1180,6 +1184,9 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
         }
         Err(e) => {
             if matches!(e.kind, LogErrorKind::Io(_)) {
+                if a.json {
+                    cli::print_json_open_error("path", &a.log, &e.to_string());
+                }
                 return Err(log_failure(&e));
             }
             report.open_error = Some(ProblemJson::from(&e));

@@ -874,3 +874,39 @@ fn a_missing_log_gets_no_salvage_hint() {
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("--salvage"), "{}", stderr(&o));
 }
+
+#[test]
+fn every_command_prints_json_when_its_log_cannot_be_opened() {
+    let dir = TempDir::new("cli-json-open-error");
+    let none = dir.path("none.plog");
+    let out = dir.path("x.exr");
+    let runs: [(&[&str], &str); 6] = [
+        (
+            &["eval", s(&none), "--preset", "gi", "--out", s(&out)],
+            "/logs/0",
+        ),
+        (&["index", s(&none)], "/logs/0"),
+        (&["explain", s(&none), "--preset", "gi"], ""),
+        (&["strings", s(&none)], ""),
+        (&["info", s(&none)], ""),
+        (&["verify", s(&none)], ""),
+    ];
+    for (args, at) in runs {
+        let mut args = args.to_vec();
+        args.push("--json");
+        let o = pathlog(&args);
+        assert_eq!(o.status.code(), Some(1), "{args:?}");
+        let v: serde_json::Value = serde_json::from_str(&stdout(&o))
+            .unwrap_or_else(|e| panic!("{args:?}: {e}: {}", stdout(&o)));
+        let l = v.pointer(at).expect("the log's object");
+        assert_eq!(l["ok"], false, "{args:?}");
+        assert!(
+            l["error"].as_str().is_some_and(|e| e.contains("none.plog")),
+            "{args:?}: {l}"
+        );
+        // The one-log commands also say it on stderr (eval and index sum up their batch).
+        if at.is_empty() {
+            assert!(stderr(&o).contains("none.plog"), "{args:?}");
+        }
+    }
+}

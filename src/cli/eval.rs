@@ -336,6 +336,16 @@ fn open_failure(e: &LogError, salvage: bool) -> String {
     }
 }
 
+/// The failure of explain and strings when the log cannot be opened (with `json`, also
+/// printed as a JSON object).
+fn open_error(log: &Path, e: &LogError, salvage: bool, json: bool) -> Failure {
+    let message = open_failure(e, salvage);
+    if json {
+        super::print_json_open_error("log", log, &message);
+    }
+    failure(message)
+}
+
 fn parse_pair(s: &str, what: &str) -> Result<Vec<u32>, Failure> {
     s.split(',')
         .map(|p| {
@@ -939,8 +949,8 @@ pub fn run_explain(a: ExplainArgs) -> Result<(), Failure> {
         },
         (None, None) => None,
     };
-    let (reader, _) =
-        open_log(&a.log, a.opts.salvage).map_err(|e| failure(open_failure(&e, a.opts.salvage)))?;
+    let (reader, _) = open_log(&a.log, a.opts.salvage)
+        .map_err(|e| open_error(&a.log, &e, a.opts.salvage, a.json))?;
     let (_, prepared) = compile_one(&reader, &list)?;
     let ex = eval::explain_area(
         &reader,
@@ -1079,8 +1089,8 @@ pub fn run_strings(a: StringsArgs) -> Result<(), Failure> {
     } else {
         None
     };
-    let (reader, _) =
-        open_log(&a.log, a.opts.salvage).map_err(|e| failure(open_failure(&e, a.opts.salvage)))?;
+    let (reader, _) = open_log(&a.log, a.opts.salvage)
+        .map_err(|e| open_error(&a.log, &e, a.opts.salvage, a.json))?;
     let prepared = match &list {
         Some(l) => Some(compile_one(&reader, l)?.1),
         None => None,

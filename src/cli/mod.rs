@@ -3,6 +3,22 @@
 //! Each file parses its arguments with clap and prints; the work is done by the library.
 
 pub mod eval;
+
+/// With `--json`, a command whose log cannot be opened still prints one JSON object on
+/// stdout: `{KEY: LOG, "ok": false, "error": MESSAGE}` (KEY is the command's own name for the
+/// log, `log` or `path`), as `eval` and `index` do per log; the message also goes to stderr.
+pub fn print_json_open_error(key: &str, log: &std::path::Path, message: &str) {
+    use std::io::Write;
+    let mut j = serde_json::Map::new();
+    j.insert(key.into(), log.display().to_string().into());
+    j.insert("ok".into(), false.into());
+    j.insert("error".into(), message.into());
+    let _ = writeln!(
+        std::io::stdout().lock(),
+        "{}",
+        serde_json::to_string_pretty(&j).expect("serialisable")
+    );
+}
 pub mod index;
 #[cfg(feature = "trace")]
 pub mod render;
