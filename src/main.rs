@@ -19,6 +19,9 @@ use pathlog::lpe::{self, CompileOptions, Dialect, LpeSet, LpeSpec, presets};
 
 /// Exit status for malformed input (expression, path, preset name).
 const EXIT_BAD_INPUT: u8 = 2;
+/// `verify`'s text lists at most this many damaged regions of a salvage (a forged file can
+/// have one every 64 bytes); `--json` lists them all.
+const MAX_DAMAGED_LINES: usize = 20;
 
 #[derive(Parser)]
 #[command(
@@ -101,7 +104,10 @@ node ids, entry order), and the header's counts against what the blocks hold.\n\
 Prints `ok: N blocks, M entries` and exits 0 if the log is intact. Otherwise lists every \
 problem with the block and byte offset where it was found and exits 1. If the log cannot \
 even be opened (a truncated file, a damaged index or footer), it is salvaged: the blocks \
-that are still intact are listed with their pixel ranges, and the number of pixels lost.",
+that are still intact are listed with their pixel ranges, and the number of pixels lost.\n\n\
+A path-space index beside the log (`LOG.pidx`) is checked too, against the log. It is derived \
+data: a stale or damaged index is reported as a warning (`index.ok` false in --json) and does \
+not change the exit status; rebuild it with `pathlog index` or delete it.",
         after_help = "Examples:\n  pathlog verify frame.plog\n  pathlog verify --json frame.plog\n\n\
 Exit status: 0 intact, 1 damaged or unreadable, 2 malformed command line."
     )]
@@ -812,6 +818,10 @@ fn run_info(a: InfoArgs) -> Result<(), Failure> {
         let mut f = log_failure(&e);
         f.message
             .push_str("\n(run `pathlog verify` on it for a full report)");
+        if a.json {
+            let message = f.message.trim_start_matches("error: ");
+            cli::print_json_open_error("path", &a.log, message);
+        }
         f
     })?;
     let h = reader.header();
@@ -1163,9 +1173,10 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
                 if problems.is_empty() {
                     text.push(format!("index ok: {ix_shown}"));
                 } else {
-                    report.ok = false;
+                    // The index is derived data: a stale or damaged one is a warning, the
+                    // log's verdict (and the exit status) is the log's own.
                     text.push(format!(
-                        "FAILED: index {ix_shown}: {} problem{} (eval ignores it; rebuild it \
+                        "warning: index {ix_shown}: {} problem{} (eval ignores it; rebuild it \
                          with `pathlog index` or delete it)",
                         problems.len(),
                         if problems.len() == 1 { "" } else { "s" }
@@ -1183,6 +1194,9 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
         }
         Err(e) => {
             if matches!(e.kind, LogErrorKind::Io(_)) {
+                if a.json {
+                    cli::print_json_open_error("path", &a.log, &e.to_string());
+                }
                 return Err(log_failure(&e));
             }
             report.open_error = Some(ProblemJson::from(&e));
@@ -1207,8 +1221,19 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
                             h.index, b.offset, b.first_pixel, b.last_pixel, b.n_pixels, b.n_entries
                         ));
                     }
-                    for (off, why) in &s.damaged {
+                    for (off, why) in s.damaged.iter().take(MAX_DAMAGED_LINES) {
                         text.push(format!("  damaged: at byte {off}: {why}"));
+                    }
+                    if let Some(rest) = s.damaged.get(MAX_DAMAGED_LINES..) {
+                        if let (Some(first), Some(last)) = (rest.first(), rest.last()) {
+                            text.push(format!(
+                                "  … {} more damaged regions, bytes {}..={} (--json lists \
+                                 them all)",
+                                rest.len(),
+                                first.0,
+                                last.0
+                            ));
+                        }
                     }
                     text.push(format!("missing pixels: {} of {pixels}", s.missing_pixels));
                     report.blocks_checked = s.intact_blocks + s.damaged.len();

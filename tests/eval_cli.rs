@@ -816,10 +816,19 @@ fn index_is_built_used_by_eval_and_ignored_when_stale() {
     assert!(warnings.contains("stale index"), "{warnings}");
     let e = require_fails("y.exr");
     assert!(e.contains("stale index"), "{e}");
+    // verify: the log is intact, its stale index (derived data) only a warning.
     let o = pathlog(&["verify", "--json", s(&log)]);
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(0));
     let j: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("json");
+    assert_eq!(j["ok"], true);
     assert_eq!(j["index"]["ok"], false);
+    assert!(
+        j["index"]["problems"].to_string().contains("stale index"),
+        "{j}"
+    );
+    let o = pathlog(&["verify", s(&log)]);
+    assert_eq!(o.status.code(), Some(0));
+    assert!(stdout(&o).contains("warning: index"), "{}", stdout(&o));
 
     // Bad depth is bad input; a missing log fails with exit 1.
     assert_eq!(
@@ -877,6 +886,240 @@ fn a_batch_writes_what_each_log_alone_writes() {
                 bits(&b.channels[name]),
                 "frame {i} channel {name}"
             );
+        }
+    }
+}
+
+#[test]
+fn a_damaged_index_block_falls_back_to_the_log() {
+    let dir = TempDir::new("cli-index-damaged");
+    let log = dir.path("d.plog");
+    coherent_log(7, 5, 0).write(&log);
+    let o = pathlog(&["index", s(&log)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Flip the first byte of index block 0's payload (its segment directory): the index
+    // still opens (headers intact), the block fails its CRC when read.
+    let pidx = dir.path("d.plog.pidx");
+    let mut b = std::fs::read(&pidx).unwrap();
+    let footer = b.len() - 64;
+    let block0 = u64::from_le_bytes(b[footer + 24..footer + 32].try_into().unwrap()) as usize;
+    b[block0 + 64] ^= 1;
+    std::fs::write(&pidx, &b).unwrap();
+    let eval = |mode: &str, out: &str| {
+        pathlog(&[
+            "eval",
+            s(&log),
+            "--preset",
+            "gi",
+            "--beauty",
+            "--index",
+            mode,
+            "--out",
+            s(&dir.path(out)),
+        ])
+    };
+    let o = eval("auto", "auto.exr");
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("d.plog.pidx"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("evaluated from the log alone"),
+        "{}",
+        stderr(&o)
+    );
+    let o = eval("off", "off.exr");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let a = read_exr(&dir.path("auto.exr")).unwrap();
+    let f = read_exr(&dir.path("off.exr")).unwrap();
+    assert_eq!(a.channels, f.channels);
+    let o = eval("require", "require.exr");
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("checksum mismatch"), "{}", stderr(&o));
+}
+
+/// The golden zstd log with its second block's payload corrupt (footer and index intact).
+fn golden_with_block_1_corrupt(dir: &TempDir) -> std::path::PathBuf {
+    let golden = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/log/golden-v1-aggregated-f32-zstd1.plog");
+    let mut b = std::fs::read(golden).unwrap();
+    let u64_at = |b: &[u8], at: usize| u64::from_le_bytes(b[at..at + 8].try_into().unwrap());
+    let block0 = u64_at(&b, b.len() - 64 + 24) as usize;
+    let block1 = (block0 + 64 + u64_at(&b, block0 + 32) as usize).div_ceil(64) * 64;
+    assert_eq!(&b[block1..block1 + 4], b"PLBK");
+    b[block1 + 164] ^= 1;
+    let p = dir.path("g1.plog");
+    std::fs::write(&p, &b).unwrap();
+    p
+}
+
+#[test]
+fn salvage_skips_a_corrupt_block_of_a_log_that_opens_strictly() {
+    let dir = TempDir::new("cli-salvage-block");
+    let log = golden_with_block_1_corrupt(&dir);
+    let out = dir.path("g1.exr");
+    let o = pathlog(&["eval", s(&log), "--preset", "gi", "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("checksum mismatch"), "{}", stderr(&o));
+    let o = pathlog(&[
+        "eval",
+        "--json",
+        s(&log),
+        "--preset",
+        "gi",
+        "--salvage",
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    let l = &v["logs"][0];
+    assert_eq!(l["salvaged"], true);
+    assert!(l["missing_pixels"]["count"].as_u64().unwrap() > 0, "{l}");
+    for cmd in ["explain", "strings"] {
+        let o = pathlog(&[cmd, s(&log), "--preset", "gi", "--salvage"]);
+        assert_eq!(o.status.code(), Some(0), "{cmd}: {}", stderr(&o));
+    }
+}
+
+#[test]
+fn explain_and_strings_with_salvage_report_missing_pixels() {
+    let dir = TempDir::new("cli-salvage-missing");
+    let log = golden_with_block_1_corrupt(&dir);
+    let out = dir.path("g1.exr");
+    let o = pathlog(&[
+        "eval",
+        "--json",
+        s(&log),
+        "--preset",
+        "gi",
+        "--salvage",
+        "--out",
+        s(&out),
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    let expected = v["logs"][0]["missing_pixels"].clone();
+    let count = expected["count"].as_u64().unwrap();
+    assert!(count > 0);
+    for cmd in ["explain", "strings"] {
+        let o = pathlog(&[cmd, s(&log), "--preset", "gi", "--salvage", "--json"]);
+        assert_eq!(o.status.code(), Some(0), "{cmd}: {}", stderr(&o));
+        let j: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+        assert_eq!(j["salvaged"], true, "{cmd}");
+        assert_eq!(j["missing_pixels"], expected, "{cmd}");
+        let o = pathlog(&[cmd, s(&log), "--preset", "gi", "--salvage"]);
+        assert!(
+            stdout(&o).contains(&format!("missing: {count} pixels")),
+            "{cmd}: {}",
+            stdout(&o)
+        );
+        // An intact log says nothing of missing pixels.
+        let golden = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/data/log/golden-v1-aggregated-f32-zstd1.plog");
+        let o = pathlog(&[cmd, s(&golden), "--preset", "gi", "--salvage", "--json"]);
+        let j: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+        assert_eq!(j["salvaged"], false, "{cmd}");
+        assert!(j.get("missing_pixels").is_none(), "{cmd}");
+    }
+}
+
+#[test]
+fn an_image_too_large_to_allocate_is_an_error_not_an_abort() {
+    let dir = TempDir::new("cli-huge-image");
+    let log = dir.path("huge.plog");
+    let mut t = TestLog::new(256, 256, 0);
+    t.add(0, 0, "C<RD'floor'><L'key'>", [1.0, 2.0, 3.0]);
+    t.write(&log);
+    // Forge a 65535 × 65535 header (3-byte varints, as 256 takes) with valid CRCs: a
+    // 51.5 GB image, which `vec!` aborted on.
+    let mut b = std::fs::read(&log).unwrap();
+    let (frame, start) = (64, 96);
+    assert_eq!(&b[start..start + 6], &[0xFB, 0, 1, 0xFB, 0, 1]);
+    b[start..start + 6].copy_from_slice(&[0xFB, 0xFF, 0xFF, 0xFB, 0xFF, 0xFF]);
+    let stored = u64::from_le_bytes(b[frame + 8..frame + 16].try_into().unwrap()) as usize;
+    let crc = crc32fast::hash(&b[start..start + stored]);
+    b[frame + 24..frame + 28].copy_from_slice(&crc.to_le_bytes());
+    let crc = crc32fast::hash(&b[frame..frame + 28]);
+    b[frame + 28..frame + 32].copy_from_slice(&crc.to_le_bytes());
+    std::fs::write(&log, &b).unwrap();
+    assert!(pathlog(&["verify", s(&log)]).status.success());
+    let o = pathlog(&[
+        "eval",
+        s(&log),
+        "--preset",
+        "gi",
+        "--out",
+        s(&dir.path("huge.exr")),
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(
+        e.contains("huge.plog: cannot allocate 51538034700 bytes"),
+        "{e}"
+    );
+    assert!(e.contains("65535 × 65535"), "{e}");
+}
+
+#[test]
+fn a_missing_log_gets_no_salvage_hint() {
+    let dir = TempDir::new("cli-missing-log");
+    let none = dir.path("none.plog");
+    let o = pathlog(&[
+        "eval",
+        s(&none),
+        "--preset",
+        "gi",
+        "--out",
+        s(&dir.path("x.exr")),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("none.plog"), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("--salvage"), "{}", stderr(&o));
+    for cmd in ["explain", "strings"] {
+        let o = pathlog(&[cmd, s(&none), "--preset", "gi"]);
+        assert_eq!(o.status.code(), Some(1), "{cmd}");
+        assert!(!stderr(&o).contains("--salvage"), "{cmd}: {}", stderr(&o));
+    }
+    // A damaged log still gets it.
+    let cut = dir.path("cut.plog");
+    tiny_log(&cut);
+    let b = std::fs::read(&cut).unwrap();
+    std::fs::write(&cut, &b[..b.len() - 1]).unwrap();
+    let o = pathlog(&["strings", s(&cut)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("--salvage"), "{}", stderr(&o));
+}
+
+#[test]
+fn every_command_prints_json_when_its_log_cannot_be_opened() {
+    let dir = TempDir::new("cli-json-open-error");
+    let none = dir.path("none.plog");
+    let out = dir.path("x.exr");
+    let runs: [(&[&str], &str); 6] = [
+        (
+            &["eval", s(&none), "--preset", "gi", "--out", s(&out)],
+            "/logs/0",
+        ),
+        (&["index", s(&none)], "/logs/0"),
+        (&["explain", s(&none), "--preset", "gi"], ""),
+        (&["strings", s(&none)], ""),
+        (&["info", s(&none)], ""),
+        (&["verify", s(&none)], ""),
+    ];
+    for (args, at) in runs {
+        let mut args = args.to_vec();
+        args.push("--json");
+        let o = pathlog(&args);
+        assert_eq!(o.status.code(), Some(1), "{args:?}");
+        let v: serde_json::Value = serde_json::from_str(&stdout(&o))
+            .unwrap_or_else(|e| panic!("{args:?}: {e}: {}", stdout(&o)));
+        let l = v.pointer(at).expect("the log's object");
+        assert_eq!(l["ok"], false, "{args:?}");
+        assert!(
+            l["error"].as_str().is_some_and(|e| e.contains("none.plog")),
+            "{args:?}: {l}"
+        );
+        // The one-log commands also say it on stderr (eval and index sum up their batch).
+        if at.is_empty() {
+            assert!(stderr(&o).contains("none.plog"), "{args:?}");
         }
     }
 }

@@ -15,7 +15,7 @@ use pathlog::eval::{
 };
 use pathlog::event::Alphabet;
 use pathlog::image::{self, Compression, ExrOptions, Layer};
-use pathlog::log::{LogError, LogReader, SalvageReport};
+use pathlog::log::{LogError, LogErrorKind, LogReader, SalvageReport};
 use pathlog::lpe::{CompileOptions, Dialect, LpeSet, LpeSpec};
 
 use crate::{DialectArg, Failure, bad_input};
@@ -317,9 +317,11 @@ fn print_warnings(warnings: &[Warning]) {
     }
 }
 
-/// Opens a log strictly; with `salvage`, falls back to salvaging it.
+/// Opens a log strictly; with `salvage`, falls back to salvaging it, and checks the blocks
+/// of a log that opens strictly (a damaged block is found only when read).
 fn open_log(path: &Path, salvage: bool) -> Result<(LogReader, Option<SalvageReport>), LogError> {
     match LogReader::open(path) {
+        Ok(r) if salvage => Ok(r.salvage_blocks()),
         Ok(r) => Ok((r, None)),
         Err(e) if salvage => match LogReader::open_salvage(path) {
             Ok((r, rep)) => Ok((r, Some(rep))),
@@ -330,11 +332,22 @@ fn open_log(path: &Path, salvage: bool) -> Result<(LogReader, Option<SalvageRepo
 }
 
 fn open_failure(e: &LogError, salvage: bool) -> String {
-    if salvage {
+    // A file that cannot be read at all (missing, a folder, no permission) is not damaged.
+    if salvage || matches!(e.kind, LogErrorKind::Io(_)) {
         e.to_string()
     } else {
         format!("{e}\n(if the log is damaged or unfinished, --salvage evaluates its intact blocks)")
     }
+}
+
+/// The failure of explain and strings when the log cannot be opened (with `json`, also
+/// printed as a JSON object).
+fn open_error(log: &Path, e: &LogError, salvage: bool, json: bool) -> Failure {
+    let message = open_failure(e, salvage);
+    if json {
+        super::print_json_open_error("log", log, &message);
+    }
+    failure(message)
 }
 
 fn parse_pair(s: &str, what: &str) -> Result<Vec<u32>, Failure> {
@@ -711,7 +724,18 @@ fn eval_one(
     let mut ev = match &index {
         Some(ix) => {
             let matches = NodeMatches::build(&prepared.set, reader.trie());
-            eval::evaluate_indexed(&reader, ix, &prepared.set, &matches, &eval_opts)
+            match eval::evaluate_indexed(&reader, ix, &prepared.set, &matches, &eval_opts) {
+                // A damaged index block is found only when read: the index is derived data,
+                // so `auto` evaluates from the log alone (docs/log-format.md §10).
+                Err(EvalError::Log(e))
+                    if a.index == IndexMode::Auto
+                        && e.path.as_deref() == Some(&*ix.path().display().to_string()) =>
+                {
+                    notes.push(format!("{e}; evaluated from the log alone"));
+                    eval::evaluate(&reader, &prepared.set, &eval_opts)
+                }
+                r => r,
+            }
         }
         None => eval::evaluate(&reader, &prepared.set, &eval_opts),
     }
@@ -885,29 +909,41 @@ fn report_text(log: &Path, r: &Result<LogOutcome, String>, items: &[NamedExpr], 
         );
     }
     if ev.salvaged || ev.missing.count > 0 {
-        let ranges: Vec<String> = ev
-            .missing
-            .ranges
-            .iter()
-            .take(8)
-            .map(|(lo, hi)| format!("{lo}..={hi}"))
-            .collect();
         let _ = writeln!(
             out,
-            "  missing: {} pixels (black in every layer){}{}",
-            ev.missing.count,
-            if ranges.is_empty() {
-                String::new()
-            } else {
-                format!("; pixel ids {}", ranges.join(", "))
-            },
-            if ev.missing.ranges.len() > 8 {
-                ", …"
-            } else {
-                ""
-            }
+            "  {}",
+            missing_line(&ev.missing, "black in every layer")
         );
     }
+}
+
+/// `missing: N pixels (WHY); pixel ids a..=b, …` (the first 8 ranges).
+fn missing_line(missing: &MissingPixels, why: &str) -> String {
+    let ranges: Vec<String> = missing
+        .ranges
+        .iter()
+        .take(8)
+        .map(|(lo, hi)| format!("{lo}..={hi}"))
+        .collect();
+    format!(
+        "missing: {} pixels ({why}){}{}",
+        missing.count,
+        if ranges.is_empty() {
+            String::new()
+        } else {
+            format!("; pixel ids {}", ranges.join(", "))
+        },
+        if missing.ranges.len() > 8 {
+            ", …"
+        } else {
+            ""
+        }
+    )
+}
+
+/// The pixels a salvaged log lost (`None` for a log read whole).
+fn salvage_missing(reader: &LogReader) -> Option<MissingPixels> {
+    reader.is_salvaged().then(|| eval::missing_pixels(reader))
 }
 
 fn log_json<'a>(
@@ -1003,8 +1039,8 @@ pub fn run_explain(a: ExplainArgs) -> Result<(), Failure> {
         },
         (None, None) => None,
     };
-    let (reader, _) =
-        open_log(&a.log, a.opts.salvage).map_err(|e| failure(open_failure(&e, a.opts.salvage)))?;
+    let (reader, _) = open_log(&a.log, a.opts.salvage)
+        .map_err(|e| open_error(&a.log, &e, a.opts.salvage, a.json))?;
     let (_, prepared) = compile_one(&reader, &list)?;
     let ex = eval::explain_area(
         &reader,
@@ -1018,6 +1054,7 @@ pub fn run_explain(a: ExplainArgs) -> Result<(), Failure> {
         EvalError::Usage { .. } => bad_input(e.to_string()),
         other => eval_failure(&other),
     })?;
+    let missing = salvage_missing(&reader);
     let mut out = std::io::stdout().lock();
     if a.json {
         #[derive(Serialize)]
@@ -1025,6 +1062,9 @@ pub fn run_explain(a: ExplainArgs) -> Result<(), Failure> {
             log: String,
             expression: &'a str,
             lights: Option<&'a [String]>,
+            salvaged: bool,
+            #[serde(skip_serializing_if = "Option::is_none")]
+            missing_pixels: Option<&'a MissingPixels>,
             #[serde(flatten)]
             explanation: &'a eval::AreaExplanation,
         }
@@ -1033,6 +1073,8 @@ pub fn run_explain(a: ExplainArgs) -> Result<(), Failure> {
             log: a.log.display().to_string(),
             expression: &item.text,
             lights: item.lights.as_deref(),
+            salvaged: missing.is_some(),
+            missing_pixels: missing.as_ref(),
             explanation: &ex,
         };
         let _ = writeln!(
@@ -1122,6 +1164,9 @@ pub fn run_explain(a: ExplainArgs) -> Result<(), Failure> {
         "captured {share:.2}% of the energy ({:.4e} of {:.4e}); {} of {} strings matched",
         ex.captured_energy, ex.total_energy, ex.strings_matched, ex.strings
     );
+    if let Some(m) = &missing {
+        let _ = writeln!(out, "{}", missing_line(m, "not in the figures above"));
+    }
     Ok(())
 }
 
@@ -1141,8 +1186,8 @@ pub fn run_strings(a: StringsArgs) -> Result<(), Failure> {
     } else {
         None
     };
-    let (reader, _) =
-        open_log(&a.log, a.opts.salvage).map_err(|e| failure(open_failure(&e, a.opts.salvage)))?;
+    let (reader, _) = open_log(&a.log, a.opts.salvage)
+        .map_err(|e| open_error(&a.log, &e, a.opts.salvage, a.json))?;
     let prepared = match &list {
         Some(l) => Some(compile_one(&reader, l)?.1),
         None => None,
@@ -1159,6 +1204,7 @@ pub fn run_strings(a: StringsArgs) -> Result<(), Failure> {
         a.sort.into(),
         a.top,
     );
+    let missing = salvage_missing(&reader);
     let mut out = std::io::stdout().lock();
     if a.json {
         #[derive(Serialize)]
@@ -1166,12 +1212,17 @@ pub fn run_strings(a: StringsArgs) -> Result<(), Failure> {
             log: String,
             #[serde(skip_serializing_if = "Option::is_none")]
             expression: Option<&'a str>,
+            salvaged: bool,
+            #[serde(skip_serializing_if = "Option::is_none")]
+            missing_pixels: Option<&'a MissingPixels>,
             #[serde(flatten)]
             report: &'a eval::StringsReport,
         }
         let j = StringsJson {
             log: a.log.display().to_string(),
             expression: list.as_ref().map(|l| l.items[0].text.as_str()),
+            salvaged: missing.is_some(),
+            missing_pixels: missing.as_ref(),
             report: &report,
         };
         let _ = writeln!(
@@ -1218,6 +1269,9 @@ pub fn run_strings(a: StringsArgs) -> Result<(), Failure> {
                 report.strings, report.entries
             );
         }
+    }
+    if let Some(m) = &missing {
+        let _ = writeln!(out, "{}", missing_line(m, "not in the figures above"));
     }
     Ok(())
 }
