@@ -18,6 +18,7 @@ use pathlog::image::{self, Compression, ExrOptions, Layer};
 use pathlog::log::{LogError, LogErrorKind, LogReader, SalvageReport};
 use pathlog::lpe::{CompileOptions, Dialect, LpeSet, LpeSpec};
 
+use super::file_identity;
 use crate::{DialectArg, Failure, bad_input};
 
 /// Missing-pixel ranges written into the EXR header at most (the count is always written).
@@ -485,20 +486,6 @@ struct LogOutcome {
     open_seconds: f64,
     eval_seconds: f64,
     write_seconds: f64,
-}
-
-/// Where `p` is on disk, for comparing paths: canonical if it exists, else its canonical
-/// folder joined with its file name (an output need not exist yet).
-fn file_identity(p: &Path) -> Option<PathBuf> {
-    if let Ok(c) = p.canonicalize() {
-        return Some(c);
-    }
-    let name = p.file_name()?;
-    let parent = match p.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    parent.canonicalize().ok().map(|d| d.join(name))
 }
 
 /// A usage error when an image would be written over one of the logs or its index.

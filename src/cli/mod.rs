@@ -3,6 +3,9 @@
 //! Each file parses its arguments with clap and prints; the work is done by the library.
 
 pub mod eval;
+pub mod index;
+#[cfg(feature = "trace")]
+pub mod render;
 
 /// With `--json`, a command whose log cannot be opened still prints one JSON object on
 /// stdout: `{KEY: LOG, "ok": false, "error": MESSAGE}` (KEY is the command's own name for the
@@ -19,27 +22,18 @@ pub fn print_json_open_error(key: &str, log: &std::path::Path, message: &str) {
         serde_json::to_string_pretty(&j).expect("serialisable")
     );
 }
-pub mod index;
-#[cfg(feature = "trace")]
-pub mod render;
 
-/// Whether `a` and `b` name the same file, existing or not: each is resolved through its
-/// folder (symbolic links and `..` included), so `x.plog` and `./dir/../x.plog` are one.
-/// Paths whose folder does not exist are compared as given.
-#[cfg(feature = "trace")]
-pub fn same_file(a: &std::path::Path, b: &std::path::Path) -> bool {
-    fn resolved(p: &std::path::Path) -> std::path::PathBuf {
-        if let Ok(c) = std::fs::canonicalize(p) {
-            return c;
-        }
-        let dir = match p.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d,
-            _ => std::path::Path::new("."),
-        };
-        match (std::fs::canonicalize(dir), p.file_name()) {
-            (Ok(d), Some(n)) => d.join(n),
-            _ => p.to_path_buf(),
-        }
+/// Where `p` is on disk, for comparing paths: canonical if it exists, else its canonical
+/// folder joined with its file name (an output need not exist yet); `None` if its folder
+/// does not exist either.
+pub fn file_identity(p: &std::path::Path) -> Option<std::path::PathBuf> {
+    if let Ok(c) = p.canonicalize() {
+        return Some(c);
     }
-    resolved(a) == resolved(b)
+    let name = p.file_name()?;
+    let parent = match p.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => std::path::Path::new("."),
+    };
+    parent.canonicalize().ok().map(|d| d.join(name))
 }

@@ -324,7 +324,11 @@ fn scene_hash(path: &Path) -> String {
 /// folder or at a folder's path, and any two of the scene file, the log, its index and the
 /// EXR being one file.
 fn check_outputs(a: &RenderArgs) -> Result<(), Failure> {
-    use super::same_file;
+    // Two paths are one file if they resolve to one (an output need not exist yet).
+    let same_file = |x: &Path, y: &Path| match (super::file_identity(x), super::file_identity(y)) {
+        (Some(i), Some(j)) => i == j,
+        _ => x == y,
+    };
     if !a.reference_lpe.is_empty() && a.beauty.is_none() {
         return Err(bad_input(
             "render: --reference-lpe accumulates layers of the beauty EXR: give --beauty FILE"
