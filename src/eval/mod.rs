@@ -684,21 +684,22 @@ pub struct IndexUse {
 /// (`vec!` would abort the process).
 fn zeroed_image(reader: &LogReader, layer: &str) -> Result<Vec<[f32; 3]>, EvalError> {
     let npix = reader.image_pixels() as usize;
-    // The probe is released at once: `vec!` then allocates zeroed memory, whose pages stay
-    // untouched until a block writes them (a second pass of writing zeros would not).
-    let mut probe: Vec<[f32; 3]> = Vec::new();
-    if probe.try_reserve_exact(npix).is_err() {
-        let info = &reader.header().info;
-        return Err(EvalError::TooLarge {
-            log: log_name(reader),
-            layer: layer.to_string(),
-            width: info.width,
-            height: info.height,
-            bytes: npix as u64 * std::mem::size_of::<[f32; 3]>() as u64,
-        });
-    }
-    drop(probe);
-    Ok(vec![[0.0f32; 3]; npix])
+    // Zeroed memory straight from the allocator (its pages stay untouched until a block
+    // writes them). A probe allocation freed before `vec!` cost 25 % of a 27-preset pass:
+    // freeing a large block raises glibc's mmap threshold, so the next images came from the
+    // heap and were zeroed by hand.
+    bytemuck::allocation::try_zeroed_slice_box::<[f32; 3]>(npix)
+        .map(Vec::from)
+        .map_err(|()| {
+            let info = &reader.header().info;
+            EvalError::TooLarge {
+                log: log_name(reader),
+                layer: layer.to_string(),
+                width: info.width,
+                height: info.height,
+                bytes: npix as u64 * std::mem::size_of::<[f32; 3]>() as u64,
+            }
+        })
 }
 
 /// The per-block work of an evaluation: fills the block's image slices, returns its figures
