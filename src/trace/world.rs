@@ -374,8 +374,8 @@ impl World {
                 let pdf = ss.pdf_area * d2 / cos * sel;
                 // A shape of zero area (or too small for f32: its 1/area overflows) emits no
                 // power; its density is 0 or infinite, and either would make the estimate
-                // NaN or 0.
-                if !(pdf > 0.0 && pdf.is_finite() && cos.is_finite()) {
+                // NaN or 0. (A NaN `cos` makes `pdf` NaN, which fails both tests.)
+                if !(pdf > 0.0 && pdf < f32::INFINITY) {
                     return None;
                 }
                 LightSample {
