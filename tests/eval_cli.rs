@@ -23,6 +23,20 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
+/// `eval --json LOG --preset gi --salvage --out OUT`: its output.
+fn eval_salvage_json(log: &Path, out: &Path) -> std::process::Output {
+    pathlog(&[
+        "eval",
+        "--json",
+        s(log),
+        "--preset",
+        "gi",
+        "--salvage",
+        "--out",
+        s(out),
+    ])
+}
+
 fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 temp path")
 }
@@ -260,16 +274,7 @@ fn salvage_needs_the_flag_and_reports_missing_pixels() {
     let o = pathlog(&["eval", s(&cut), "--preset", "gi", "--out", s(&out)]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("--salvage"), "{}", stderr(&o));
-    let o = pathlog(&[
-        "eval",
-        "--json",
-        s(&cut),
-        "--preset",
-        "gi",
-        "--salvage",
-        "--out",
-        s(&out),
-    ]);
+    let o = eval_salvage_json(&cut, &out);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
     let l = &v["logs"][0];
@@ -959,16 +964,7 @@ fn salvage_skips_a_corrupt_block_of_a_log_that_opens_strictly() {
     let o = pathlog(&["eval", s(&log), "--preset", "gi", "--out", s(&out)]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("checksum mismatch"), "{}", stderr(&o));
-    let o = pathlog(&[
-        "eval",
-        "--json",
-        s(&log),
-        "--preset",
-        "gi",
-        "--salvage",
-        "--out",
-        s(&out),
-    ]);
+    let o = eval_salvage_json(&log, &out);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
     let l = &v["logs"][0];
@@ -985,16 +981,7 @@ fn explain_and_strings_with_salvage_report_missing_pixels() {
     let dir = TempDir::new("cli-salvage-missing");
     let log = golden_with_block_1_corrupt(&dir);
     let out = dir.path("g1.exr");
-    let o = pathlog(&[
-        "eval",
-        "--json",
-        s(&log),
-        "--preset",
-        "gi",
-        "--salvage",
-        "--out",
-        s(&out),
-    ]);
+    let o = eval_salvage_json(&log, &out);
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
     let expected = v["logs"][0]["missing_pixels"].clone();
     let count = expected["count"].as_u64().unwrap();

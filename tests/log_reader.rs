@@ -237,6 +237,17 @@ fn is_dropped(policy: ValuePolicy, rgb: [f32; 3]) -> (bool, bool, bool) {
     (nonfinite, negative, dropped)
 }
 
+/// The header of a one-sample `width` × `height` render, otherwise default.
+fn one_sample_info(width: u32, height: u32) -> RenderInfo {
+    RenderInfo {
+        width,
+        height,
+        spp: 1,
+        sample_range: (0, 1),
+        ..RenderInfo::default()
+    }
+}
+
 fn write_log(spec: &Spec, path: &Path) -> Written {
     let (alphabet, paths) = scene();
     let info = RenderInfo {
@@ -1019,13 +1030,7 @@ fn samples_mode_keeps_repeated_paths_within_a_sample() {
         codec: BlockCodec::Raw,
         ..WriterOptions::default()
     };
-    let info = RenderInfo {
-        width: 2,
-        height: 1,
-        spp: 1,
-        sample_range: (0, 1),
-        ..RenderInfo::default()
-    };
+    let info = one_sample_info(2, 1);
     let writer = LogWriter::create(&path, info, &alphabet, opts).unwrap();
     let node = writer.trie().path(paths[2].events());
     let mut b = writer.new_block();
@@ -1606,13 +1611,7 @@ fn info_truncates_long_label_tables_unless_asked() {
         alphabet.objects.intern(&format!("obj{i}"));
     }
     let path = dir.path("l.plog");
-    let info = RenderInfo {
-        width: 1,
-        height: 1,
-        spp: 1,
-        sample_range: (0, 1),
-        ..RenderInfo::default()
-    };
+    let info = one_sample_info(1, 1);
     let w = LogWriter::create(&path, info, &alphabet, WriterOptions::default()).unwrap();
     w.finish().unwrap();
     let log = path.to_str().unwrap();
@@ -1742,13 +1741,7 @@ fn an_entry_on_the_root_node_fails_verify() {
     let dir = TempDir::new("root-entry");
     let (alphabet, paths) = scene();
     let path = dir.path("root.plog");
-    let info = RenderInfo {
-        width: 2,
-        height: 1,
-        spp: 1,
-        sample_range: (0, 1),
-        ..RenderInfo::default()
-    };
+    let info = one_sample_info(2, 1);
     let writer = LogWriter::create(&path, info, &alphabet, WriterOptions::default()).unwrap();
     let node = writer.trie().path(paths[2].events());
     let mut b = writer.new_block();
