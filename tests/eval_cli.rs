@@ -413,6 +413,19 @@ fn an_empty_light_select_means_every_light() {
     ]);
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
     assert_eq!(v["matched_strings"], 2);
+    // Spaces around names are not part of them: `key, fill` is both lights.
+    let o = pathlog(&[
+        "strings",
+        s(&log),
+        "--lpe",
+        "C.*L",
+        "--lights",
+        "key, fill ",
+        "--json",
+    ]);
+    assert!(!stderr(&o).contains("no light named"), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    assert_eq!(v["matched_strings"], 3);
 }
 
 #[test]
