@@ -548,3 +548,54 @@ fn no_index_removes_the_index_of_the_log_it_replaces() {
         text(&out.stderr)
     );
 }
+
+#[test]
+fn the_scene_hash_covers_included_files_and_meshes() {
+    let d = dir("scene-hash");
+    let scene = d.join("main.xml");
+    std::fs::write(
+        &scene,
+        "<scene version=\"3.0.0\">\n  <sensor type=\"perspective\"><film type=\"hdrfilm\"><integer name=\"width\" value=\"4\"/><integer name=\"height\" value=\"4\"/><rfilter type=\"box\"/></film></sensor>\n  <include filename=\"parts.xml\"/>\n  <shape type=\"obj\"><string name=\"filename\" value=\"tri.obj\"/></shape>\n</scene>\n",
+    )
+    .unwrap();
+    let parts = |reflectance: &str| {
+        std::fs::write(
+            d.join("parts.xml"),
+            format!("<scene version=\"3.0.0\"><bsdf type=\"diffuse\" id=\"w\"><rgb name=\"reflectance\" value=\"{reflectance}\"/></bsdf><shape type=\"rectangle\"><ref id=\"w\"/><emitter type=\"area\"/></shape></scene>\n"),
+        )
+        .unwrap();
+    };
+    let mesh = |z: &str| {
+        std::fs::write(
+            d.join("tri.obj"),
+            format!("v 0 0 {z}\nv 1 0 {z}\nv 0 1 {z}\nf 1 2 3\n"),
+        )
+        .unwrap();
+    };
+    let hash = || {
+        let log = d.join("h.plog");
+        let r = pathlog(&[
+            "render",
+            scene.to_str().unwrap(),
+            "-o",
+            log.to_str().unwrap(),
+            "--spp",
+            "1",
+            "--no-index",
+        ]);
+        assert!(r.status.success(), "{}", text(&r.stderr));
+        let info = pathlog(&["info", "--json", log.to_str().unwrap()]);
+        let v: serde_json::Value = serde_json::from_slice(&info.stdout).unwrap();
+        v["render"]["scene_hash"].as_str().unwrap().to_string()
+    };
+    parts("0.5");
+    mesh("-1");
+    let first = hash();
+    assert!(first.starts_with("crc32:"), "{first}");
+    assert_eq!(hash(), first, "the same files, the same hash");
+    parts("0.6");
+    let included = hash();
+    assert_ne!(included, first, "an included file changed");
+    mesh("-2");
+    assert_ne!(hash(), included, "a mesh changed");
+}

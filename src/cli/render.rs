@@ -312,11 +312,37 @@ fn mean(img: &[[f32; 3]]) -> [f64; 3] {
     m.map(|v| v / img.len().max(1) as f64)
 }
 
-fn scene_hash(path: &Path) -> String {
-    match std::fs::read(path) {
-        Ok(b) => format!("crc32:{:08x}", crc32fast::hash(&b)),
-        Err(_) => String::new(),
+/// A content hash of everything the scene was read from: the scene file, each included file
+/// that defines an element, and each mesh file (in a fixed order; a file that cannot be read
+/// leaves the hash empty). Overrides (`-D`) are in the header's `extra`.
+fn scene_hash(desc: &pathlog::trace::scene::SceneDesc) -> String {
+    use pathlog::trace::scene::ShapeKind;
+    let mut files = vec![desc.source.clone()];
+    let mut seen: std::collections::BTreeSet<PathBuf> = files.iter().cloned().collect();
+    let located = std::iter::once(&desc.sensor.at.file)
+        .chain(desc.bsdfs.iter().map(|b| &b.at.file))
+        .chain(desc.shapes.iter().map(|s| &s.at.file))
+        .chain(desc.emitters.iter().map(|e| &e.at.file));
+    let meshes = desc.shapes.iter().filter_map(|s| match &s.kind {
+        ShapeKind::Obj { path } | ShapeKind::Ply { path } => Some(path),
+        _ => None,
+    });
+    for f in located.chain(meshes) {
+        if seen.insert(f.clone()) {
+            files.push(f.clone());
+        }
     }
+    let mut h = crc32fast::Hasher::new();
+    for f in &files {
+        match std::fs::read(f) {
+            Ok(b) => {
+                h.update(&(b.len() as u64).to_le_bytes());
+                h.update(&b);
+            }
+            Err(_) => return String::new(),
+        }
+    }
+    format!("crc32:{:08x}", h.finalize())
 }
 
 /// Refuses, before anything is rendered, outputs that would be lost or would destroy an
@@ -510,7 +536,7 @@ pub fn render_scene(a: &RenderArgs) -> Result<Rendered, Failure> {
         spp,
         sample_range: range,
         scene_path: a.scene.display().to_string(),
-        scene_hash: scene_hash(&a.scene),
+        scene_hash: scene_hash(&desc),
         max_depth: desc.integrator.max_depth,
         seed: a.seed,
         filter: "box".into(),
