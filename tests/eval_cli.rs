@@ -23,6 +23,19 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
+/// `strings LOG --lpe 'C.*L' --lights LIGHTS --json`: its output.
+fn strings_with_lights(log: &Path, lights: &str) -> std::process::Output {
+    pathlog(&[
+        "strings",
+        s(log),
+        "--lpe",
+        "C.*L",
+        "--lights",
+        lights,
+        "--json",
+    ])
+}
+
 /// `eval --json LOG --preset gi --salvage --out OUT`: its output.
 fn eval_salvage_json(log: &Path, out: &Path) -> std::process::Output {
     pathlog(&[
@@ -350,15 +363,7 @@ fn strings_lists_sorts_and_filters() {
     assert_eq!(rows.len(), 4);
     assert_eq!(rows[0]["path"], "C<RD'floor'><L'key'>");
     assert_eq!(rows[0]["entries"], 1);
-    let o = pathlog(&[
-        "strings",
-        s(&log),
-        "--lpe",
-        "C.*L",
-        "--lights",
-        "fill",
-        "--json",
-    ]);
+    let o = strings_with_lights(&log, "fill");
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
     assert_eq!(v["matched_strings"], 2);
     let o = pathlog(&["strings", s(&log), "--top", "1", "--sort", "length"]);
@@ -389,40 +394,16 @@ fn an_empty_light_select_means_every_light() {
         let img = read_exr(&out).unwrap();
         assert_eq!(img.channels["all.R"], [5.0, 0.25], "--lights {empty:?}");
         assert_eq!(img.attributes["pathlog.layer.all.lights"], "*");
-        let o = pathlog(&[
-            "strings",
-            s(&log),
-            "--lpe",
-            "C.*L",
-            "--lights",
-            empty,
-            "--json",
-        ]);
+        let o = strings_with_lights(&log, empty);
         let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
         assert_eq!(v["matched_strings"], 3, "--lights {empty:?}");
     }
     // A trailing comma adds no name.
-    let o = pathlog(&[
-        "strings",
-        s(&log),
-        "--lpe",
-        "C.*L",
-        "--lights",
-        "fill,",
-        "--json",
-    ]);
+    let o = strings_with_lights(&log, "fill,");
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
     assert_eq!(v["matched_strings"], 2);
     // Spaces around names are not part of them: `key, fill` is both lights.
-    let o = pathlog(&[
-        "strings",
-        s(&log),
-        "--lpe",
-        "C.*L",
-        "--lights",
-        "key, fill ",
-        "--json",
-    ]);
+    let o = strings_with_lights(&log, "key, fill ");
     assert!(!stderr(&o).contains("no light named"), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
     assert_eq!(v["matched_strings"], 3);
