@@ -312,7 +312,6 @@ fn print_warnings(warnings: &[Warning], expr_text: &str) {
     }
 }
 
-/// The expression text and its display name: a preset or the given text.
 /// The expression's text, its name and its dialect: a preset is V-Ray text whatever
 /// `--dialect` says, as in eval, strings and explain.
 fn expression_text(

@@ -8,7 +8,7 @@ use std::time::Instant;
 use clap::{Args, ValueEnum};
 use serde::Serialize;
 
-use pathlog::eval::spec::{ExprList, split_name};
+use pathlog::eval::spec::{ExprList, SpecError, split_name};
 use pathlog::image::{Compression, ExrOptions, Layer, write_exr};
 use pathlog::log::format::{BlockCodec, ColourCodec, LogMode, ValuePolicy};
 use pathlog::log::{RenderInfo, WriterOptions};
@@ -142,10 +142,6 @@ fn add_reference(list: &mut ExprList, arg: &str) -> Result<(), Failure> {
     let r = if looks_like_preset && presets::find(base).is_some() {
         list.add_preset(text, name, None)
     } else {
-        // Parsed here too, so a malformed one is reported with its own text.
-        if let Err(e) = pathlog::lpe::parse::parse(text, Dialect::VRay) {
-            return Err(bad_input(format!("--reference-lpe {arg}: {e}")));
-        }
         list.add_expr(text, name, Dialect::VRay, None)
     };
     r.map_err(|e| bad_input(format!("--reference-lpe {arg}: {e}")))
@@ -242,34 +238,6 @@ static INTERRUPTED: AtomicBool = AtomicBool::new(false);
 /// The log being written, for the second signal's clean-up.
 static LOG_PATH: std::sync::Mutex<Option<PathBuf>> = std::sync::Mutex::new(None);
 
-/// Removes this process's temporary files of the log `log` (the writer's `<log>.tmp-<pid>-n`
-/// and `<log>.spill-<pid>-n`, the index's `<log>.pidx.tmp-<pid>`).
-fn remove_temporaries(log: &Path) {
-    let (Some(name), pid) = (log.file_name(), std::process::id()) else {
-        return;
-    };
-    let name = name.to_string_lossy();
-    let ours = [
-        format!("{name}.tmp-{pid}-"),
-        format!("{name}.spill-{pid}-"),
-        format!("{name}.pidx.tmp-{pid}"),
-    ];
-    let dir = match log.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return;
-    };
-    for e in entries.flatten() {
-        let f = e.file_name();
-        let f = f.to_string_lossy();
-        if ours.iter().any(|p| f.starts_with(p.as_str())) {
-            let _ = std::fs::remove_file(e.path());
-        }
-    }
-}
-
 /// Ctrl-C (or SIGTERM, SIGHUP) stops the render at the next tile, or its log's finish at the
 /// next block, and removes the partial log. A second one exits at once, removing the
 /// temporary files first (nothing is ever under the log's name before it is complete).
@@ -280,7 +248,7 @@ fn install_ctrlc(log: Option<&Path>) {
             if let Ok(g) = LOG_PATH.try_lock()
                 && let Some(p) = g.as_deref()
             {
-                remove_temporaries(p);
+                pathlog::log::writer::remove_temporaries(p);
             }
             std::process::exit(130);
         }
@@ -472,9 +440,15 @@ pub fn render_scene(a: &RenderArgs) -> Result<Rendered, Failure> {
     let specs = if list.items.is_empty() {
         Vec::new()
     } else {
-        let (specs, warnings) = list
-            .parse()
-            .map_err(|e| bad_input(format!("--reference-lpe: {e}")))?;
+        let (specs, warnings) = list.parse().map_err(|e| match &e {
+            // Named by its text, not the layer name it was given (`lpe1`).
+            SpecError::Parse { name, error } => {
+                let text = list.items.iter().find(|x| &x.name == name);
+                let text = text.map_or(name.as_str(), |x| x.text.as_str());
+                bad_input(format!("--reference-lpe {text}: {error}"))
+            }
+            _ => bad_input(format!("--reference-lpe: {e}")),
+        })?;
         for w in &warnings {
             eprintln!("warning: {w}");
         }

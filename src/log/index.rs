@@ -316,6 +316,13 @@ fn index_pixels(view: &BlockView<'_>, keys: &IndexKeys) -> (Vec<PixelData>, [u64
     (out, counts)
 }
 
+/// Where `build_index` writes the index `path` before renaming it: `<path>.tmp-<pid>`.
+pub(crate) fn temporary_path(path: &Path, pid: u32) -> PathBuf {
+    let mut tmp = path.as_os_str().to_os_string();
+    tmp.push(format!(".tmp-{pid}"));
+    PathBuf::from(tmp)
+}
+
 /// Builds the index of `reader`'s log at prefix depth `depth` and writes it to `path`
 /// (under a temporary name, fsynced, then renamed). `progress` is called with the number of
 /// log blocks done.
@@ -343,9 +350,7 @@ pub fn build_index(
     }
     let keys = IndexKeys::new(reader.trie(), depth);
     let n_keys = keys.len() as u32;
-    let mut tmp = path.as_os_str().to_os_string();
-    tmp.push(format!(".tmp-{}", std::process::id()));
-    let tmp = PathBuf::from(tmp);
+    let tmp = temporary_path(path, std::process::id());
     let tmp_shown = tmp.display().to_string();
     let file = OpenOptions::new()
         .write(true)

@@ -74,13 +74,19 @@ struct PrefixCrcs<'a> {
     bytes: &'a [u8],
     /// `at[i]`: the CRC of `bytes[..STRIDE · i]`.
     at: Vec<u32>,
+    /// Bytes hashed so far (the work, for tests of its bound).
+    hashed: u64,
 }
 
 impl<'a> PrefixCrcs<'a> {
     const STRIDE: usize = 4096;
 
     fn new(bytes: &'a [u8]) -> PrefixCrcs<'a> {
-        PrefixCrcs { bytes, at: vec![0] }
+        PrefixCrcs {
+            bytes,
+            at: vec![0],
+            hashed: 0,
+        }
     }
 
     /// The CRC of `bytes[..end]`.
@@ -91,9 +97,11 @@ impl<'a> PrefixCrcs<'a> {
             let mut h = crc32fast::Hasher::new_with_initial(self.at[k]);
             h.update(&self.bytes[k * Self::STRIDE..(k + 1) * Self::STRIDE]);
             self.at.push(h.finalize());
+            self.hashed += Self::STRIDE as u64;
         }
         let mut h = crc32fast::Hasher::new_with_initial(self.at[i]);
         h.update(&self.bytes[i * Self::STRIDE..end]);
+        self.hashed += (end - i * Self::STRIDE) as u64;
         h.finalize()
     }
 
@@ -1792,14 +1800,21 @@ mod tests {
             };
             b.extend_from_slice(&h.to_bytes());
         }
-        let t = std::time::Instant::now();
         let (_, kept, _, rep) = LogReader::parse_salvage(&b).unwrap();
-        let took = t.elapsed();
         assert!(kept.is_empty());
         assert_eq!(rep.damaged.len(), n);
+        // The payload CRC of each candidate, as salvage asks for it, costs at most two
+        // strides beyond one pass over the file (counted, not timed).
+        let mut crcs = PrefixCrcs::new(&b);
+        for k in 0..n {
+            let off = front_end + k * 64;
+            let _ = crcs.range(off + BLOCK_HEADER_LEN..len);
+        }
+        let bound = len as u64 + (n * 2 * PrefixCrcs::STRIDE) as u64;
         assert!(
-            took < std::time::Duration::from_secs(2),
-            "salvage of a {len}-byte file took {took:?}"
+            crcs.hashed <= bound,
+            "{} bytes hashed for {n} candidates of a {len}-byte file (bound {bound})",
+            crcs.hashed
         );
     }
 

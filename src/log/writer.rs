@@ -753,6 +753,47 @@ impl Stream<'_> {
     }
 }
 
+/// What follows the log's file name in the name of a writer's temporary file of `kind`
+/// (`tmp`, `spill`) in process `pid`, before the writer's number.
+fn temporary_infix(kind: &str, pid: u32) -> String {
+    format!(".{kind}-{pid}-")
+}
+
+/// Removes this process's temporary files of the log `path`: its writers' `<log>.tmp-<pid>-n`
+/// and `<log>.spill-<pid>-n` and its index's `<log>.pidx.tmp-<pid>`. For a signal handler
+/// that exits at once, when no writer can clean up after itself.
+pub fn remove_temporaries(path: &Path) {
+    let pid = std::process::id();
+    let Some(name) = path.file_name() else {
+        return;
+    };
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let name = name.to_string_lossy();
+    let ours = [
+        format!("{name}{}", temporary_infix("tmp", pid)),
+        format!("{name}{}", temporary_infix("spill", pid)),
+    ];
+    let _ = fs::remove_file(crate::log::index::temporary_path(
+        &crate::log::index::sidecar_path(path),
+        pid,
+    ));
+    let Ok(entries) = fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let f = e.file_name();
+        if ours
+            .iter()
+            .any(|p| f.to_string_lossy().starts_with(p.as_str()))
+        {
+            let _ = fs::remove_file(e.path());
+        }
+    }
+}
+
 /// Final blocks encoded but not yet written hold at most about this many entries per worker
 /// thread, so memory stays bounded whatever the log's size.
 const BATCH_ENTRIES_PER_THREAD: u64 = 1 << 20;
@@ -812,7 +853,7 @@ impl LogWriter {
         let pid = std::process::id();
         let sibling = |kind: &str| {
             let mut name = file_name.to_os_string();
-            name.push(format!(".{kind}-{pid}-{n}"));
+            name.push(format!("{}{n}", temporary_infix(kind, pid)));
             dir.join(name)
         };
         let spill_path = sibling("spill");

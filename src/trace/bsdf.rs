@@ -118,9 +118,10 @@ pub struct BsdfSample {
     pub eta: f32,
 }
 
-/// A scene BSDF kind this module does not implement (yet).
+/// A scene BSDF kind this module does not implement (yet). Its text does not repeat `at`,
+/// which the scene error made of it prints in front.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{at}: bsdf \"{label}\": {what} is not supported by the path tracer")]
+#[error("bsdf \"{label}\": {what} is not supported by the path tracer")]
 pub struct UnsupportedBsdf {
     /// What is unsupported, e.g. the BSDF type.
     pub what: &'static str,

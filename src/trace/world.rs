@@ -156,11 +156,7 @@ impl World {
                 file: e.at.file.clone(),
                 line: e.at.line,
                 column: e.at.column,
-                // The error's own text starts with its location, which SceneError prints.
-                message: format!(
-                    "bsdf \"{}\": {} is not supported by the path tracer",
-                    e.label, e.what
-                ),
+                message: e.to_string(),
             })?;
             bsdfs.push(b);
         }
