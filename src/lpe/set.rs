@@ -1392,11 +1392,12 @@ mod limit_tests {
             "C((.?){128}){128}L",
             "C((.?){256}){256}L",
         ] {
-            let t = std::time::Instant::now();
             let err = LpeSet::compile(&[spec(e)], &a, &CompileOptions::default()).unwrap_err();
             assert!(matches!(err, CompileError::TooLarge { .. }), "{err}");
             assert!(err.to_string().contains(e), "{err}");
-            assert!(t.elapsed().as_secs_f64() < 1.0, "{e}: {:?}", t.elapsed());
+            // Refused by the estimate, before any NFA or DFA is built (not timed: the
+            // estimate is what makes it immediate).
+            assert!(err.to_string().contains("determinising it would take"), "{err}");
         }
         for e in [
             "C((.?)*){64}L",
