@@ -1397,7 +1397,10 @@ mod limit_tests {
             assert!(err.to_string().contains(e), "{err}");
             // Refused by the estimate, before any NFA or DFA is built (not timed: the
             // estimate is what makes it immediate).
-            assert!(err.to_string().contains("determinising it would take"), "{err}");
+            assert!(
+                err.to_string().contains("determinising it would take"),
+                "{err}"
+            );
         }
         for e in [
             "C((.?)*){64}L",
