@@ -1217,10 +1217,13 @@ fn from_desc_maps_kinds_and_rejects_unsupported() {
         ext_ior: 1.000277,
         nonlinear: false,
     }));
+    let err = Bsdf::from_desc(5, &all).unwrap_err();
+    // The text leaves the location to the scene error that wraps it; the error carries it.
     assert_eq!(
-        Bsdf::from_desc(5, &all).unwrap_err().to_string(),
-        "scene.xml:3:5: bsdf \"m\": twosided around a transmissive or twosided bsdf (as in Mitsuba) is not supported by the path tracer"
+        err.to_string(),
+        "bsdf \"m\": twosided around a transmissive or twosided bsdf (as in Mitsuba) is not supported by the path tracer"
     );
+    assert_eq!(err.at.to_string(), "scene.xml:3:5");
     match Bsdf::from_desc(6, &all) {
         Ok(Bsdf::RoughPlastic(b)) => {
             assert_eq!(
