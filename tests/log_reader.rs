@@ -1746,11 +1746,29 @@ fn an_entry_on_the_root_node_fails_verify() {
     let node = writer.trie().path(paths[2].events());
     let mut b = writer.new_block();
     b.add(PixelId(0), node, 0, [1.0; 3]);
-    b.add(PixelId(1), NodeId::ROOT, 0, [2.0; 3]);
+    b.add(PixelId(1), node, 0, [2.0; 3]);
     b.add_samples(PixelId(0), 1);
     b.add_samples(PixelId(1), 1);
     writer.submit(b).unwrap();
     writer.finish().unwrap();
+    // The writer refuses entries on the root (log_writer.rs), so forge one: pixel 1's entry
+    // moved to node 0, the block re-encoded with its checksums.
+    let r = LogReader::open(&path).unwrap();
+    let mut pieces = pieces_of(&r, &std::fs::read(&path).unwrap());
+    let mut pixels = r.block(0).unwrap().to_pixels();
+    pixels[1].entries[0].node = NodeId::ROOT.0;
+    let h = r.header();
+    let (block, _) = pathlog::log::block::encode_block(
+        0,
+        &pixels,
+        h.mode,
+        h.colour,
+        h.codec,
+        r.trie().len() as u32,
+    );
+    pieces.blocks[0] = block;
+    drop(r);
+    std::fs::write(&path, assemble(&pieces)).unwrap();
     let v = LogReader::open(&path).unwrap().verify();
     assert!(!v.ok);
     assert!(

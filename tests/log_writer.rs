@@ -1183,6 +1183,10 @@ fn submit_rejects_bad_blocks_and_keeps_going() {
     let mut b = writer.new_block();
     b.add(PixelId(0), NodeId(12345), 0, [1.0; 3]);
     assert!(usage(writer.submit(b)).contains("node id 12345"));
+    // An entry on the root, the empty path (`verify` calls such a log damaged).
+    let mut b = writer.new_block();
+    b.add(PixelId(1), NodeId::ROOT, 0, [1.0; 3]);
+    assert!(usage(writer.submit(b)).contains("pixel id 1: an entry on the trie's root"));
     // (An id inside a chunk of ids handed out but never made passes `submit`: `finish`
     // refuses it, see `finish_rejects_entries_of_ids_the_trie_never_made`.)
     // A block of the other mode.

@@ -904,7 +904,8 @@ impl LogWriter {
     ///
     /// # Errors
     /// A usage error, and nothing is stored, if the block was made for another mode, a
-    /// pixel id is outside the image, a node id is beyond the ids [`trie`](LogWriter::trie)
+    /// pixel id is outside the image, an entry is on [`NodeId::ROOT`] (the empty path), a
+    /// node id is beyond the ids [`trie`](LogWriter::trie)
     /// has handed out (one inside them that was never made is refused by `finish`, which
     /// also refuses a pixel holding one path under two trie handles' ids), or a pixel was
     /// already submitted in another block. An I/O error writing the spill file is returned
@@ -969,18 +970,28 @@ impl LogWriter {
             }
         }
         let ids = self.trie.ids();
-        if !cols.nodes.iter().all(|&v| ids.contains(v)) {
+        // Node 0 is the root, the empty path: no contribution can travel it.
+        let usable = |v: u32| v != NodeId::ROOT.0 && ids.contains(v);
+        if !cols.nodes.iter().all(|&v| usable(v)) {
             // The first pixel holding a bad id, for the message.
             let mut at = 0usize;
             for &(pixel, _, n) in &cols.pixels {
                 let range = at..at + n as usize;
                 at = range.end;
-                if let Some(&node) = cols.nodes[range].iter().find(|&&v| !ids.contains(v)) {
-                    return Err(LogError::usage(format!(
-                        "pixel id {pixel}: node id {node} was not made by this writer's trie \
-                         (ids below {} handed out)",
-                        ids.bound()
-                    )));
+                if let Some(&node) = cols.nodes[range].iter().find(|&&v| !usable(v)) {
+                    return Err(LogError::usage(if node == NodeId::ROOT.0 {
+                        format!(
+                            "pixel id {pixel}: an entry on the trie's root (NodeId::ROOT, the \
+                             empty path); a contribution needs the node of its whole event \
+                             string, from TrieBuilder::child"
+                        )
+                    } else {
+                        format!(
+                            "pixel id {pixel}: node id {node} was not made by this writer's \
+                             trie (ids below {} handed out)",
+                            ids.bound()
+                        )
+                    }));
                 }
             }
         }
