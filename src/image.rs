@@ -322,6 +322,34 @@ pub struct ExrContents {
     pub half: bool,
 }
 
+/// The string attributes of an EXR file's headers, read without its pixels.
+///
+/// # Errors
+/// [`ImageError::Read`] if the file cannot be opened or is not an EXR image.
+pub fn read_exr_attributes(path: &Path) -> Result<BTreeMap<String, String>, ImageError> {
+    let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|e| ImageError::Read {
+        path: path.display().to_string(),
+        detail: e.to_string(),
+    })?;
+    let mut out = BTreeMap::new();
+    for h in &meta.headers {
+        for (k, v) in h
+            .shared_attributes
+            .other
+            .iter()
+            .chain(&h.own_attributes.other)
+        {
+            if let AttributeValue::Text(t) = v {
+                out.insert(
+                    String::from_utf8_lossy(k.as_slice()).into_owned(),
+                    String::from_utf8_lossy(t.as_slice()).into_owned(),
+                );
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// Reads every channel of the first part of an EXR file (for tests and tools).
 pub fn read_exr(path: &Path) -> Result<ExrContents, ImageError> {
     let shown = path.display().to_string();

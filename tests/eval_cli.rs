@@ -445,6 +445,44 @@ fn eval_refuses_to_write_over_a_log_or_its_index() {
     assert_eq!(std::fs::read(&log).unwrap(), before);
     assert_eq!(std::fs::read(&odd).unwrap(), odd_before);
     assert_eq!(std::fs::read(&index).unwrap(), b"not really an index");
+    // The LPE file read.
+    let lpes = dir.path("aovs.toml");
+    std::fs::write(&lpes, "[[lpe]]\nname = \"all\"\nexpr = \"C.*L\"\n").unwrap();
+    let o = pathlog(&["eval", s(&log), "--lpe-file", s(&lpes), "--out", s(&lpes)]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("would overwrite the LPE file"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(std::fs::read_to_string(&lpes).unwrap().contains("[[lpe]]"));
+    // A render's beauty image (it has `pathlog.scene`), as `--out-dir .` next to the log
+    // names it; an image eval wrote is replaced as before.
+    let beauty = dir.path("victim.exr");
+    let px = vec![[0.5f32; 3]; 2];
+    let layer = pathlog::image::Layer {
+        name: None,
+        pixels: &px,
+    };
+    let scene = [("pathlog.scene".to_string(), "cbox.xml".to_string())];
+    let opts = pathlog::image::ExrOptions::default();
+    pathlog::image::write_exr(&beauty, 2, 1, &[layer], &scene, &opts).unwrap();
+    let beauty_before = std::fs::read(&beauty).unwrap();
+    for args in [["--out", s(&beauty)], ["--out-dir", s(&dir.path("."))]] {
+        let o = pathlog(&["eval", s(&log), "--lpe", "C.*L", args[0], args[1]]);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        let e = stderr(&o);
+        assert!(
+            e.contains("beauty image `pathlog render` wrote for cbox.xml"),
+            "{e}"
+        );
+    }
+    assert_eq!(std::fs::read(&beauty).unwrap(), beauty_before);
+    let mine = dir.path("mine.exr");
+    for _ in 0..2 {
+        let o = pathlog(&["eval", s(&log), "--lpe", "C.*L", "--out", s(&mine)]);
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    }
 }
 
 /// Every string `strings` prints, used as an expression, matches exactly that string: light

@@ -148,10 +148,12 @@ pub struct EvalArgs {
     /// Dialect of --lpe expressions (and of LPE file entries without `dialect`).
     #[arg(long, value_enum, default_value = "vray")]
     dialect: DialectArg,
-    /// The EXR to write (one log only).
+    /// The EXR to write (one log only). An existing image is replaced, except a beauty
+    /// image written by `pathlog render` and the inputs (logs, indexes, LPE files).
     #[arg(long, value_name = "OUT.exr", conflicts_with = "out_dir")]
     out: Option<PathBuf>,
-    /// Folder for one EXR per log, named after the log (created if missing).
+    /// Folder for one EXR per log, named after the log (created if missing): `frame.plog`
+    /// gives `DIR/frame.exr` (refused if that is the render's beauty image).
     #[arg(long, value_name = "DIR")]
     out_dir: Option<PathBuf>,
     /// Write half-float channels (values above 65504 become infinite).
@@ -488,8 +490,14 @@ struct LogOutcome {
     write_seconds: f64,
 }
 
-/// A usage error when an image would be written over one of the logs or its index.
-fn refuse_overwriting_inputs(logs: &[PathBuf], outs: &[PathBuf]) -> Result<(), Failure> {
+/// A usage error when an image would be written over one of the inputs (a log, its index,
+/// an LPE file) or over a beauty image `pathlog render` wrote, whose reference layers only a
+/// new render could make again.
+fn refuse_overwriting_inputs(
+    logs: &[PathBuf],
+    lpe_files: &[PathBuf],
+    outs: &[PathBuf],
+) -> Result<(), Failure> {
     let mut inputs = Vec::new();
     for log in logs {
         let sidecar = pathlog::log::index::sidecar_path(log);
@@ -499,15 +507,31 @@ fn refuse_overwriting_inputs(logs: &[PathBuf], outs: &[PathBuf]) -> Result<(), F
             }
         }
     }
+    for f in lpe_files {
+        if let Some(id) = file_identity(f) {
+            inputs.push((id, "the LPE file", f));
+        }
+    }
     for out in outs {
         let Some(id) = file_identity(out) else {
             continue;
         };
-        if let Some((_, what, log)) = inputs.iter().find(|(i, _, _)| *i == id) {
+        if let Some((_, what, input)) = inputs.iter().find(|(i, _, _)| *i == id) {
             return Err(bad_input(format!(
                 "the image {} would overwrite {what} {}: choose another --out or --out-dir",
                 out.display(),
-                log.display()
+                input.display()
+            )));
+        }
+        // Only a render's beauty carries `pathlog.scene`; an unreadable file is replaced.
+        if let Ok(attrs) = pathlog::image::read_exr_attributes(out)
+            && let Some(scene) = attrs.get("pathlog.scene")
+        {
+            return Err(bad_input(format!(
+                "{} is the beauty image `pathlog render` wrote for {scene}; an evaluation \
+                 would replace it and its reference layers: choose another --out or \
+                 --out-dir (or delete it first)",
+                out.display()
             )));
         }
     }
@@ -583,7 +607,7 @@ pub fn run_eval(a: EvalArgs) -> Result<(), Failure> {
         }
         _ => return Err(bad_input("give --out OUT.exr or --out-dir DIR".into())),
     };
-    refuse_overwriting_inputs(&a.logs, &outs)?;
+    refuse_overwriting_inputs(&a.logs, &a.lpe_files, &outs)?;
     print_warnings(&parse_warnings);
 
     let mut builder = rayon::ThreadPoolBuilder::new();
