@@ -394,7 +394,7 @@ fn run_check(a: CheckArgs) -> Result<(), Failure> {
     let spec = LpeSpec {
         name: name.clone(),
         expr: parsed.expr,
-        lights: cli::eval::light_select(&a.expr.lights),
+        lights: pathlog::eval::spec::light_select(&a.expr.lights),
     };
     let compiled = LpeSet::compile(&[spec], &alphabet, &CompileOptions::default())
         .map_err(|e| bad_input(e.to_string()))?;
@@ -497,7 +497,7 @@ fn run_translate(a: TranslateArgs) -> Result<(), Failure> {
     let parsed = lpe::parse::parse(&text, dialect)?;
     let mut alphabet = Alphabet::new();
     lpe::add_labels_of(&parsed.expr, &mut alphabet);
-    let lights = cli::eval::light_select(&a.expr.lights);
+    let lights = pathlog::eval::spec::light_select(&a.expr.lights);
     for l in lights.iter().flatten() {
         alphabet.lights.intern(l);
     }

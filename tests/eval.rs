@@ -835,6 +835,39 @@ fn names_defaults_and_lpe_files() {
     }
     let json = LpeFile::parse(r#"{"lpe": [{"preset": "gi"}]}"#, "f.json", true).unwrap();
     assert_eq!(json.lpe.len(), 1);
+    // A malformed expression of a file names the file and the entry; one of the command
+    // line does not.
+    let file = LpeFile::parse(
+        "[[lpe]]\nexpr = \"C<RD>L\"\n[[lpe]]\nname = \"b\"\nexpr = \"C<RD>(L\"\n",
+        "f.toml",
+        false,
+    )
+    .unwrap();
+    let mut l = ExprList::new();
+    l.add_expr_arg("C(L=a", Dialect::VRay, None).unwrap();
+    let e = l.parse().unwrap_err().to_string();
+    assert!(e.starts_with("expression `a`: malformed"), "{e}");
+    let mut l = ExprList::new();
+    l.add_file(&file, "f.toml", Dialect::VRay, &None).unwrap();
+    let e = l.parse().unwrap_err().to_string();
+    assert!(
+        e.starts_with("f.toml: entry 2 ([[lpe]] number 2): expression `b`: malformed"),
+        "{e}"
+    );
+    // Blank light names are dropped, as `--lights` drops them: none left is every light,
+    // whatever the command line's default.
+    let file = LpeFile::parse(
+        "[[lpe]]\nexpr = \"C.*L\"\nlights = [\"\", \" \"]\n\
+         [[lpe]]\nexpr = \"C.*L\"\nlights = [\" key \", \"\"]\n",
+        "f.toml",
+        false,
+    )
+    .unwrap();
+    let mut l = ExprList::new();
+    l.add_file(&file, "f.toml", Dialect::VRay, &Some(vec!["fill".into()]))
+        .unwrap();
+    assert_eq!(l.items[0].lights, Some(vec![]));
+    assert_eq!(l.items[1].lights, Some(vec!["key".to_string()]));
 }
 
 #[test]

@@ -538,18 +538,7 @@ fn refuse_overwriting_inputs(
     Ok(())
 }
 
-/// The light select given by `--lights`: empty names (`--lights ''`, `--lights ','`) are
-/// dropped, and no name left means every light, as `lights = []` in an LPE file does.
-pub fn light_select(names: &[String]) -> Option<Vec<String>> {
-    // `--lights 'key, fill'`: the space after a comma is not part of the name.
-    let names: Vec<String> = names
-        .iter()
-        .map(|n| n.trim())
-        .filter(|n| !n.is_empty())
-        .map(str::to_string)
-        .collect();
-    (!names.is_empty()).then_some(names)
-}
+use pathlog::eval::spec::light_select;
 
 pub fn run_eval(a: EvalArgs) -> Result<(), Failure> {
     let dialect: Dialect = a.dialect.into();

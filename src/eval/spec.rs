@@ -136,6 +136,9 @@ pub struct NamedExpr {
     pub dialect: Dialect,
     /// Light select (`None`: every light).
     pub lights: Option<Vec<String>>,
+    /// The LPE file and entry (from 1) it came from, named in its errors.
+    #[serde(skip)]
+    pub origin: Option<(String, usize)>,
 }
 
 /// Builds named expressions, giving default names and checking them.
@@ -174,6 +177,7 @@ impl ExprList {
             text: text.to_string(),
             dialect,
             lights,
+            origin: None,
         })
     }
 
@@ -199,6 +203,7 @@ impl ExprList {
             text: r.expr,
             dialect: Dialect::VRay,
             lights,
+            origin: None,
         })
     }
 
@@ -236,11 +241,13 @@ impl ExprList {
         default_lights: &Option<Vec<String>>,
     ) -> Result<(), SpecError> {
         for (i, e) in file.lpe.iter().enumerate() {
-            let at = |detail: String| SpecError::File {
-                path: path.to_string(),
-                detail: format!("entry {} ([[lpe]] number {}): {detail}", i + 1, i + 1),
+            let at = |detail: String| entry_error(path, i + 1, detail);
+            // As on the command line, blank names are dropped (an entry's `lights = [""]`
+            // is every light, like `lights = []`, whatever `--lights` says).
+            let lights = match &e.lights {
+                Some(names) => Some(light_select(names).unwrap_or_default()),
+                None => default_lights.clone(),
             };
-            let lights = e.lights.clone().or_else(|| default_lights.clone());
             let dialect = match e.dialect.as_deref() {
                 None => default_dialect,
                 Some("vray") => Dialect::VRay,
@@ -260,6 +267,9 @@ impl ExprList {
                 (None, None) => return Err(at("needs `expr = \"…\"` or `preset = \"…\"`".into())),
             };
             r.map_err(|err| at(err.to_string()))?;
+            if let Some(x) = self.items.last_mut() {
+                x.origin = Some((path.to_string(), i + 1));
+            }
         }
         Ok(())
     }
@@ -280,11 +290,16 @@ impl ExprList {
         let mut specs = Vec::with_capacity(self.items.len());
         let mut warnings = Vec::new();
         for x in &self.items {
-            let p =
-                crate::lpe::parse::parse(&x.text, x.dialect).map_err(|error| SpecError::Parse {
+            let p = crate::lpe::parse::parse(&x.text, x.dialect).map_err(|error| {
+                let e = SpecError::Parse {
                     name: x.name.clone(),
                     error,
-                })?;
+                };
+                match &x.origin {
+                    Some((path, entry)) => entry_error(path, *entry, e.to_string()),
+                    None => e,
+                }
+            })?;
             warnings.extend(p.warnings.into_iter().map(|w| Warning {
                 span: None,
                 message: format!("`{}` ({}): {w}", x.name, x.text),
@@ -297,6 +312,26 @@ impl ExprList {
         }
         Ok((specs, warnings))
     }
+}
+
+/// An error in entry `entry` (from 1) of the LPE file `path`.
+fn entry_error(path: &str, entry: usize, detail: String) -> SpecError {
+    SpecError::File {
+        path: path.to_string(),
+        detail: format!("entry {entry} ([[lpe]] number {entry}): {detail}"),
+    }
+}
+
+/// A light select as given (`--lights`, an entry's `lights`): blank names are dropped and
+/// spaces around names trimmed (`'key, fill'`); no name left is `None`, every light.
+pub fn light_select(names: &[String]) -> Option<Vec<String>> {
+    let names: Vec<String> = names
+        .iter()
+        .map(|n| n.trim())
+        .filter(|n| !n.is_empty())
+        .map(str::to_string)
+        .collect();
+    (!names.is_empty()).then_some(names)
 }
 
 /// An LPE file: a list of `[[lpe]]` entries.
