@@ -237,3 +237,20 @@ fn a_degenerate_camera_transform_is_an_error_at_the_sensor() {
         assert!(e.message.contains("sensor: to_world is degenerate"), "{e}");
     }
 }
+
+#[test]
+fn an_emitter_without_a_bsdf_reflects_nothing_as_in_mitsuba() {
+    // Mitsuba gives a shape without a bsdf diffuse 0.5, and an emitting one black diffuse.
+    let w = world(&scene(
+        "bare-emitter.xml",
+        "<shape type=\"rectangle\" id=\"lamp\"><emitter type=\"area\"><rgb name=\"radiance\" value=\"1\"/></emitter></shape>\n\
+         <shape type=\"sphere\" id=\"ball\"/>",
+    ));
+    use pathlog::trace::bsdf::Bsdf;
+    let reflectance = |i: usize| match &w.bsdfs[w.shape_bsdf[i]] {
+        Bsdf::Diffuse(d) => d.reflectance,
+        other => panic!("{other:?}"),
+    };
+    assert_eq!(reflectance(0), Vec3::ZERO);
+    assert_eq!(reflectance(1), Vec3::splat(0.5));
+}

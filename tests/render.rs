@@ -221,6 +221,53 @@ fn furnace_bounce_terms_are_e_times_a_to_the_k() {
 }
 
 #[test]
+fn images_do_not_depend_on_the_scene_s_scale() {
+    // fixtures/grazing-lamp.xml at scale 1, then every length times 1e-3 … 1e3: the same
+    // random numbers give the same paths, so the images agree but for float rounding. A
+    // shadow ray blocked by its own grazing light (small scales) or a floor shadowing its
+    // sky light (large ones) made them differ by 9–93 %.
+    let mean = |scale: f64| {
+        let mut job = Job::new("grazing-lamp.xml", 32, 32, 64);
+        job.defines = [
+            ("oy", 1.5),
+            ("oz", 4.0),
+            ("ty", 0.3),
+            ("fs", 3.0),
+            ("ls", 0.5),
+            ("ly", 0.1),
+        ]
+        .iter()
+        .map(|(k, v)| (k.to_string(), format!("{:e}", v * scale)))
+        .collect();
+        job.reference = vec![("sky", "C<RD'floor'>B"), ("lamp", "C<RD'floor'><L'lamp'>")];
+        let out = job.run().unwrap();
+        // Every floor point is below the lamp, which faces down: each pixel that sees the
+        // floor is lit by the lamp too. (Of a pixel all floor, the sky gives 0.7 · 0.3 in R;
+        // over 0.1, most of its 64 samples are on the floor, and next-event estimation picks
+        // the lamp for half of them.)
+        let (sky, lamp) = (&out.reference[0], &out.reference[1]);
+        let dark = (0..sky.len())
+            .filter(|&i| sky[i][0] > 0.1 && lamp[i][0] <= 0.0)
+            .count();
+        assert_eq!(dark, 0, "scale {scale}: floor pixels without lamp light");
+        let n = out.beauty.len() as f64;
+        let m: [f64; 3] =
+            std::array::from_fn(|c| out.beauty.iter().map(|p| f64::from(p[c])).sum::<f64>() / n);
+        m
+    };
+    let want = mean(1.0);
+    for scale in [1e-3, 1e-2, 1e3] {
+        let got = mean(scale);
+        for c in 0..3 {
+            assert!(
+                rel(got[c], want[c]) < 1e-3,
+                "scale {scale}: mean {got:?}, at scale 1 {want:?}"
+            );
+        }
+    }
+}
+
+#[test]
 fn max_depth_has_mitsubas_meaning() {
     for (depth, want) in [(1, 1.0), (2, 1.5), (3, 1.75)] {
         let path = tmp(&format!("depth{depth}.plog"));

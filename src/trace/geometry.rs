@@ -802,27 +802,19 @@ fn disk_t(c: Vec3, ax: Vec3, ay: Vec3, o: Vec3, d: Vec3) -> f32 {
     }
 }
 
-/// Origin for a ray leaving surface point `p` (geometric normal `ng`, either orientation) in
-/// direction `d`: `p` pushed off the surface to `d`'s side by a distance that grows with
-/// |p| — 256 ULPs of each coordinate along the normal, a fixed 1/65536 near the origin
-/// (the integer-offset method of Wächter & Binder, Ray Tracing Gems 2019, ch. 6). Use it
-/// with `tmin = 0`.
+/// How far [`offset_origin`] pushes a point, per unit of `1 + max |p_i|`: 89 · 2⁻²⁴, the
+/// `RayEpsilon` of Mitsuba 3.
+pub const RAY_EPSILON: f32 = 89.0 / 16_777_216.0;
+
+/// Origin for a ray leaving surface point `p` (unit geometric normal `ng`, either
+/// orientation) in direction `d`: `p` pushed along the normal to `d`'s side by
+/// `(1 + max |p_i|) · RAY_EPSILON`, as Mitsuba 3 spawns rays. The error of a computed hit
+/// point grows with the magnitude of all its coordinates (a floor at y = 0 seen from 4000
+/// units away is off in y by ulps of 4000), so the push does too — a push per coordinate
+/// (256 ULPs of that coordinate) let such floors shadow themselves. Use it with `tmin = 0`.
 pub fn offset_origin(p: Vec3, ng: Vec3, d: Vec3) -> Vec3 {
-    const ORIGIN: f32 = 1.0 / 32.0;
-    const FLOAT_SCALE: f32 = 1.0 / 65536.0;
-    const INT_SCALE: f32 = 256.0;
     let n = if ng.dot(d) < 0.0 { -ng } else { ng };
-    let offset = |p: f32, n: f32| -> f32 {
-        if p.abs() < ORIGIN {
-            return p + FLOAT_SCALE * n;
-        }
-        let ulps = (INT_SCALE * n) as i32;
-        // Moving the bit pattern away from zero grows the magnitude; a negative p needs the
-        // opposite integer step to move the same way in value.
-        let step = if p < 0.0 { -ulps } else { ulps };
-        f32::from_bits((p.to_bits() as i32).wrapping_add(step) as u32)
-    };
-    Vec3::new(offset(p.x, n.x), offset(p.y, n.y), offset(p.z, n.z))
+    p + n * ((1.0 + p.abs().max_element()) * RAY_EPSILON)
 }
 
 #[cfg(test)]

@@ -155,12 +155,21 @@ pub fn trace_sample<S: PathSink>(
             if f.iter().any(|&fl| fl != Vec3::ZERO) {
                 stats.shadow_rays += 1;
                 let origin = offset_origin(hit.p, hit.ng, ls.wi);
-                let reach = if ls.dist.is_finite() {
-                    (ls.dist - (origin - hit.p).length()) * (1.0 - 1e-4)
+                // Aimed from the pushed origin at the sampled point itself: a ray parallel to
+                // `wi` from there would cross a light seen at a grazing angle before its
+                // point, and the light would shadow itself.
+                let (dir, reach) = if ls.dist.is_finite() {
+                    let to = hit.p + ls.wi * ls.dist - origin;
+                    let len = to.length();
+                    if len > 0.0 {
+                        (to / len, len * (1.0 - 1e-4))
+                    } else {
+                        (ls.wi, 0.0)
+                    }
                 } else {
-                    f32::INFINITY
+                    (ls.wi, f32::INFINITY)
                 };
-                if !world.geometry.occluded(origin, ls.wi, 0.0, reach) {
+                if !world.geometry.occluded(origin, dir, 0.0, reach) {
                     let w = if ls.delta {
                         1.0
                     } else {

@@ -294,7 +294,7 @@ pub struct ShapeDesc {
     pub to_world: Mat4,
     pub flip_normals: bool,
     /// Index into [`SceneDesc::bsdfs`]; `None` = Mitsuba's default, diffuse with
-    /// reflectance 0.5.
+    /// reflectance 0.5, or 0 (black) for a shape with an area emitter.
     pub bsdf: Option<usize>,
     pub emitter: Option<EmitterDesc>,
     pub at: SrcLoc,

@@ -160,9 +160,15 @@ impl World {
             })?;
             bsdfs.push(b);
         }
+        // Mitsuba's defaults for a shape without a bsdf: diffuse 0.5, and black for an
+        // emitter (its light is emitted, none reflected).
         let default_bsdf = bsdfs.len();
         bsdfs.push(Bsdf::Diffuse(Diffuse {
             reflectance: Vec3::splat(0.5),
+        }));
+        let default_emitter_bsdf = bsdfs.len();
+        bsdfs.push(Bsdf::Diffuse(Diffuse {
+            reflectance: Vec3::ZERO,
         }));
 
         let mut alphabet = Alphabet::new();
@@ -182,7 +188,11 @@ impl World {
                     )));
                 }
                 None => {
-                    shape_bsdf.push(default_bsdf);
+                    shape_bsdf.push(if s.emitter.is_some() {
+                        default_emitter_bsdf
+                    } else {
+                        default_bsdf
+                    });
                     shape_material.push(None);
                 }
             }
