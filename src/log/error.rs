@@ -121,9 +121,11 @@ impl fmt::Display for LogError {
         if let Some(p) = &self.path {
             write!(f, "{p}: ")?;
         }
-        match self.block {
-            Some(b) => write!(f, "block {b} at byte {}: {}", self.offset, self.kind),
-            None => write!(f, "at byte {}: {}", self.offset, self.kind),
+        match (&self.kind, self.block) {
+            // A misuse of an API has no place in a file: no byte position.
+            (LogErrorKind::Usage(_) | LogErrorKind::Cancelled, None) => write!(f, "{}", self.kind),
+            (_, Some(b)) => write!(f, "block {b} at byte {}: {}", self.offset, self.kind),
+            (_, None) => write!(f, "at byte {}: {}", self.offset, self.kind),
         }
     }
 }
