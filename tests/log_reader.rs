@@ -1779,3 +1779,158 @@ fn an_entry_on_the_root_node_fails_verify() {
         v.problems
     );
 }
+
+/// Writes a 2 × 1 log (pixel 0 on `paths[0]`, pixel 1 on `paths[2]`), then lets `forge`
+/// change its header and pixels (and the trie's raw bytes) and re-encodes it; the problems
+/// `verify` reports for the forged log.
+fn forged_verify(
+    name: &str,
+    info: RenderInfo,
+    mode: LogMode,
+    forge: impl FnOnce(&mut LogHeader, &mut Vec<PixelData>, &mut Vec<u8>),
+) -> Vec<String> {
+    let dir = TempDir::new(name);
+    let (alphabet, paths) = scene();
+    let path = dir.path("forged.plog");
+    let (s0, _) = info.sample_range;
+    let opts = WriterOptions {
+        mode,
+        ..WriterOptions::default()
+    };
+    let writer = LogWriter::create(&path, info, &alphabet, opts).unwrap();
+    let (a, b) = (
+        writer.trie().path(paths[0].events()),
+        writer.trie().path(paths[2].events()),
+    );
+    let mut block = writer.new_block();
+    block.add(PixelId(0), a, s0, [1.0; 3]);
+    block.add(PixelId(1), b, s0, [2.0; 3]);
+    block.add_samples(PixelId(0), 1);
+    block.add_samples(PixelId(1), 1);
+    writer.submit(block).unwrap();
+    writer.finish().unwrap();
+    let r = LogReader::open(&path).unwrap();
+    assert!(r.verify().ok);
+    let mut pieces = pieces_of(&r, &std::fs::read(&path).unwrap());
+    let mut pixels = r.block(0).unwrap().to_pixels();
+    let mut header = r.header().clone();
+    forge(&mut header, &mut pixels, &mut pieces.trie);
+    let (block, _) = pathlog::log::block::encode_block(
+        0,
+        &pixels,
+        header.mode,
+        header.colour,
+        header.codec,
+        header.counts.trie_nodes as u32,
+    );
+    pieces.blocks[0] = block;
+    pieces.header = header.encode();
+    drop(r);
+    std::fs::write(&path, assemble(&pieces)).unwrap();
+    let v = LogReader::open(&path).unwrap().verify();
+    assert!(!v.ok);
+    v.problems.iter().map(|p| p.to_string()).collect()
+}
+
+fn any_contains(problems: &[String], want: &str) -> bool {
+    problems.iter().any(|p| p.contains(want))
+}
+
+#[test]
+fn an_entry_on_a_node_that_is_not_a_complete_path_fails_verify() {
+    // Pixel 1's entry moved to node 1, the bare `C`.
+    let problems = forged_verify(
+        "bare-c",
+        one_sample_info(2, 1),
+        LogMode::Aggregated,
+        |_, p, _| {
+            p[1].entries[0].node = 1;
+        },
+    );
+    assert!(
+        any_contains(
+            &problems,
+            "pixel (1, 0) has an entry on node 1 (C), which is not a complete path"
+        ),
+        "{problems:?}"
+    );
+}
+
+/// The raw trie section with one node appended: kind `kind`, child of the last node.
+fn append_node(trie: &mut Vec<u8>, kind: u8) -> u32 {
+    let n = trie.len() / 21;
+    let mut out = Vec::new();
+    out.extend_from_slice(&trie[..4 * n]);
+    out.extend_from_slice(&(n as u32 - 1).to_le_bytes());
+    out.extend_from_slice(&trie[4 * n..5 * n]);
+    out.push(kind);
+    for slot in 0..4 {
+        let start = 5 * n + 4 * n * slot;
+        out.extend_from_slice(&trie[start..start + 4 * n]);
+        out.extend_from_slice(&0u32.to_le_bytes());
+    }
+    *trie = out;
+    n as u32
+}
+
+#[test]
+fn a_node_after_a_terminator_fails_verify() {
+    // A `B` after the last node (in preorder a leaf: a terminator), with pixel 1's entry.
+    let problems = forged_verify(
+        "after-terminator",
+        one_sample_info(2, 1),
+        LogMode::Aggregated,
+        |h, p, t| {
+            let node = append_node(t, 6 << 3);
+            h.counts.trie_nodes += 1;
+            h.counts.distinct_paths += 1;
+            p[1].entries[0].node = node;
+        },
+    );
+    assert!(
+        any_contains(&problems, "nothing may follow it"),
+        "{problems:?}"
+    );
+    assert!(
+        any_contains(&problems, "pixel (1, 0) has an entry on node"),
+        "{problems:?}"
+    );
+}
+
+#[test]
+fn samples_outside_the_sample_range_fail_verify() {
+    let info = RenderInfo {
+        spp: 8,
+        sample_range: (4, 8),
+        ..one_sample_info(2, 1)
+    };
+    let problems = forged_verify("sample-range", info, LogMode::Samples, |h, p, _| {
+        p[0].entries[0].sample = 100;
+        p[1].samples = 5;
+        h.counts.samples += 4;
+    });
+    assert!(
+        any_contains(
+            &problems,
+            "pixel (0, 0) has an entry of sample index 100, outside the sample range 4..8"
+        ),
+        "{problems:?}"
+    );
+    assert!(
+        any_contains(&problems, "pixel (1, 0) has 5 samples, more than the 4"),
+        "{problems:?}"
+    );
+    // A range beyond the samples per pixel.
+    let problems = forged_verify(
+        "spp",
+        one_sample_info(2, 1),
+        LogMode::Aggregated,
+        |h, _, _| {
+            h.info.spp = 0;
+        },
+    );
+    assert!(
+        any_contains(&problems, "ends beyond the 0 samples per pixel"),
+        "{problems:?}"
+    );
+}

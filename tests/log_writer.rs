@@ -1357,8 +1357,13 @@ fn local_trie_handles_give_the_shared_trie_s_log() {
     let path = dir.path("twice.plog");
     let writer =
         LogWriter::create(&path, info(w, h), &test_alphabet(), Default::default()).unwrap();
-    let a = writer.trie().local().child(NodeId::ROOT, Event::camera());
-    let b = writer.trie().local().child(NodeId::ROOT, Event::camera());
+    // (A complete path: an entry on the bare `C` would be refused for that first.)
+    let cb = |l: &mut pathlog::log::LocalTrie<'_>| {
+        let c = l.child(NodeId::ROOT, Event::camera());
+        l.child(c, Event::background())
+    };
+    let a = cb(&mut writer.trie().local());
+    let b = cb(&mut writer.trie().local());
     let mut block = writer.new_block();
     block.add(PixelId(5), a, 0, [1.0; 3]);
     block.add(PixelId(5), b, 1, [1.0; 3]);
@@ -1491,4 +1496,403 @@ fn the_reader_opens_what_the_writer_writes() {
     render(&path, WriterOptions::default(), 4, &order);
     let r = LogReader::open(&path).unwrap();
     assert_eq!(r.blocks().len(), parse_log(&path).index.len());
+}
+
+/// A usage error's text (and that it is one).
+fn usage_text(r: Result<(), pathlog::log::LogError>) -> String {
+    match r {
+        Err(e) if matches!(e.kind, LogErrorKind::Usage(_)) => e.to_string(),
+        other => panic!("expected a usage error, got {other:?}"),
+    }
+}
+
+#[test]
+fn usage_errors_carry_no_byte_position_and_name_unhanded_ids() {
+    let dir = TempDir::new("usage-text");
+    let writer = LogWriter::create(
+        dir.path("x.plog"),
+        info(2, 1),
+        &test_alphabet(),
+        Default::default(),
+    )
+    .unwrap();
+    // No node made yet: the trie has handed out no ids.
+    let mut b = writer.new_block();
+    b.add(PixelId(0), NodeId(9336), 0, [1.0; 3]);
+    let msg = usage_text(writer.submit(b));
+    assert!(!msg.contains("at byte"), "{msg}");
+    assert!(
+        msg.contains("node id 9336") && msg.contains("no ids yet"),
+        "{msg}"
+    );
+    let e = LogWriter::create(
+        dir.path("y.plog"),
+        info(0, 1),
+        &test_alphabet(),
+        Default::default(),
+    )
+    .unwrap_err();
+    assert!(!e.to_string().contains("at byte"), "{e}");
+    assert!(e.to_string().contains("y.plog"), "{e}");
+}
+
+#[test]
+fn a_sample_count_overflow_is_refused_naming_the_pixel() {
+    let dir = TempDir::new("samples-overflow");
+    let writer = LogWriter::create(
+        dir.path("x.plog"),
+        info(4, 1),
+        &test_alphabet(),
+        Default::default(),
+    )
+    .unwrap();
+    let mut b = writer.new_block();
+    b.add_samples(PixelId(2), u32::MAX);
+    b.add_samples(PixelId(2), 2);
+    assert_eq!(b.samples_overflow(), Some(PixelId(2)));
+    let msg = usage_text(writer.submit(b));
+    assert!(
+        msg.contains("pixel (2, 0)") && msg.contains("2^32"),
+        "{msg}"
+    );
+    // A total that fits u32 but exceeds the sample range's 4 samples.
+    let mut b = writer.new_block();
+    b.add_samples(PixelId(1), 3);
+    b.add_samples(PixelId(1), 2);
+    let msg = usage_text(writer.submit(b));
+    assert!(
+        msg.contains("pixel (1, 0)") && msg.contains("5 samples"),
+        "{msg}"
+    );
+    // Exactly the range is fine, and the refused pixels are free again.
+    let mut b = one_block(&writer, 0..4);
+    b.add_samples(PixelId(1), 3);
+    writer.submit(b).unwrap();
+    let s = writer.finish().unwrap();
+    assert_eq!(s.header.counts.samples, 4 + 3);
+}
+
+#[test]
+fn samples_outside_the_declared_range_are_refused() {
+    let dir = TempDir::new("sample-range");
+    let ranged = RenderInfo {
+        spp: 8,
+        sample_range: (4, 8),
+        ..info(4, 1)
+    };
+    let opts = WriterOptions {
+        mode: LogMode::Samples,
+        ..Default::default()
+    };
+    let writer = LogWriter::create(dir.path("x.plog"), ranged, &test_alphabet(), opts).unwrap();
+    let node = writer.trie().path(&[Event::camera(), Event::background()]);
+    for bad in [0u32, 3, 8, 100, u32::MAX] {
+        let mut b = writer.new_block();
+        b.add(PixelId(1), node, 5, [1.0; 3]);
+        b.add(PixelId(1), node, bad, [1.0; 3]);
+        let msg = usage_text(writer.submit(b));
+        assert!(
+            msg.contains("pixel (1, 0)") && msg.contains(&format!("sample index {bad}")),
+            "{msg}"
+        );
+    }
+    let mut b = writer.new_block();
+    for s in 4..8 {
+        b.add(PixelId(1), node, s, [1.0; 3]);
+    }
+    b.add_samples(PixelId(1), 4);
+    writer.submit(b).unwrap();
+    let s = writer.finish().unwrap();
+    assert_eq!(s.header.counts.entries, 4);
+    // A sample range beyond the samples per pixel.
+    let beyond = RenderInfo {
+        spp: 4,
+        sample_range: (0, 10),
+        ..info(4, 1)
+    };
+    let e = LogWriter::create(dir.path("y.plog"), beyond, &test_alphabet(), opts).unwrap_err();
+    assert!(matches!(e.kind, LogErrorKind::Usage(_)));
+    assert!(
+        e.to_string().contains("[0, 10)") && e.to_string().contains("4 samples"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_block_of_another_value_policy_is_refused() {
+    let dir = TempDir::new("policy");
+    let writer = LogWriter::create(
+        dir.path("x.plog"),
+        info(2, 1),
+        &test_alphabet(),
+        Default::default(),
+    )
+    .unwrap();
+    let node = writer.trie().path(&[Event::camera(), Event::background()]);
+    let mut b =
+        pathlog::log::block::BlockBuilder::new(LogMode::Aggregated, ValuePolicy::DropAndCount);
+    b.add(PixelId(0), node, 0, [f32::NAN, 1.0, 1.0]);
+    b.add_samples(PixelId(0), 1);
+    let msg = usage_text(writer.submit(b));
+    assert!(
+        msg.contains("DropAndCount") && msg.contains("new_block"),
+        "{msg}"
+    );
+    writer.submit(one_block(&writer, 0..2)).unwrap();
+    let path = dir.path("x.plog");
+    writer.finish().unwrap();
+    assert!(LogReader::open(&path).unwrap().verify().ok);
+}
+
+/// Four contributions of 1e38 to one (pixel, path) overflow f32 when summed.
+fn overflowing_sum(policy: ValuePolicy) -> (pathlog::log::LogSummary, Vec<PixelData>) {
+    let dir = TempDir::new("overflow-sum");
+    let path = dir.path("x.plog");
+    let opts = WriterOptions {
+        policy,
+        ..Default::default()
+    };
+    let writer = LogWriter::create(&path, info(2, 1), &test_alphabet(), opts).unwrap();
+    let node = writer.trie().path(&[Event::camera(), Event::background()]);
+    let other = writer
+        .trie()
+        .path(&[Event::camera(), Event::light(Some(LightId(0)))]);
+    let mut b = writer.new_block();
+    for s in 0..4 {
+        b.add(PixelId(0), node, s, [1e38, 0.5, 0.25]);
+    }
+    b.add(PixelId(0), other, 0, [1.0; 3]);
+    b.add(PixelId(1), node, 0, [2.0; 3]);
+    b.add_samples(PixelId(0), 4);
+    b.add_samples(PixelId(1), 4);
+    writer.submit(b).unwrap();
+    let s = writer.finish().unwrap();
+    let r = LogReader::open(&path).unwrap();
+    let v = r.verify();
+    assert!(v.ok, "{:?}", v.problems);
+    let pixels = r.block(0).unwrap().to_pixels();
+    (s, pixels)
+}
+
+#[test]
+fn an_aggregated_sum_that_overflows_f32_is_counted_and_dropped_by_drop_and_count() {
+    let (keep, pixels) = overflowing_sum(ValuePolicy::Keep);
+    let c = keep.header.counts;
+    assert_eq!((c.contributions, c.nonfinite, c.dropped), (6, 1, 0));
+    assert_eq!(c.entries, 3);
+    assert_eq!(pixels[0].entries.len(), 2);
+    assert!(pixels[0].entries.iter().any(|e| e.rgb[0] == f32::INFINITY));
+
+    let (drop, pixels) = overflowing_sum(ValuePolicy::DropAndCount);
+    let c = drop.header.counts;
+    assert_eq!((c.contributions, c.nonfinite, c.dropped), (6, 1, 1));
+    assert_eq!(c.entries, 2);
+    // Pixel 0 keeps its finite path, pixel 1 is untouched.
+    assert_eq!(pixels[0].entries.len(), 1);
+    assert_eq!(pixels[0].entries[0].rgb, [1.0; 3]);
+    assert_eq!(pixels[0].samples, 4);
+    assert_eq!(pixels[1].entries[0].rgb, [2.0; 3]);
+}
+
+/// Finishes a writer whose pixel 0 has an entry on `bad` (and pixel 1 a good one); the
+/// finish's usage error text.
+fn finish_with_entry_on(events: &[Event], name: &str) -> String {
+    let dir = TempDir::new(name);
+    let path = dir.path("x.plog");
+    let writer =
+        LogWriter::create(&path, info(2, 1), &test_alphabet(), Default::default()).unwrap();
+    let good = writer.trie().path(&[Event::camera(), Event::background()]);
+    let bad = writer.trie().path(events);
+    let mut b = writer.new_block();
+    b.add(PixelId(0), bad, 0, [1.0; 3]);
+    b.add(PixelId(1), good, 0, [1.0; 3]);
+    writer.submit(b).unwrap();
+    let e = writer.finish().unwrap_err();
+    assert!(matches!(e.kind, LogErrorKind::Usage(_)), "{e}");
+    assert!(!path.exists());
+    assert!(dir.names().is_empty(), "{:?}", dir.names());
+    e.to_string()
+}
+
+#[test]
+fn finish_refuses_entries_and_nodes_that_are_not_complete_paths() {
+    let floor = Event {
+        object: Some(ObjectId(0)),
+        ..Event::new(EventType::Reflect, Scatter::Diffuse)
+    };
+    let key = Event::light(Some(LightId(0)));
+    let fill = Event::light(Some(LightId(1)));
+    // The bare camera node, and a path without its terminator: nodes fine, entries not.
+    let msg = finish_with_entry_on(&[Event::camera()], "bare-c");
+    assert!(
+        msg.contains("pixel (0, 0)") && msg.contains("not a complete path"),
+        "{msg}"
+    );
+    assert!(msg.contains("of C,"), "{msg}");
+    let msg = finish_with_entry_on(&[Event::camera(), floor], "no-terminator");
+    assert!(
+        msg.contains("pixel (0, 0)") && msg.contains("C<RD'floor'>"),
+        "{msg}"
+    );
+    // Nodes that are no prefix of a complete path, named with their event string.
+    let msg = finish_with_entry_on(&[floor, key], "no-camera");
+    assert!(
+        msg.contains("<RD'floor'>") && msg.contains("begins with the camera"),
+        "{msg}"
+    );
+    let msg = finish_with_entry_on(&[Event::camera(), key, floor, fill], "after-terminator");
+    assert!(
+        msg.contains("C<L'key'><RD'floor'>") && msg.contains("nothing may follow"),
+        "{msg}"
+    );
+    let msg = finish_with_entry_on(&[Event::camera(), Event::camera(), key], "c-twice");
+    assert!(
+        msg.contains("CC") && msg.contains("only begins a path"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn finish_refuses_a_node_after_a_terminator_even_without_entries() {
+    let dir = TempDir::new("dangling");
+    let path = dir.path("x.plog");
+    let writer =
+        LogWriter::create(&path, info(1, 1), &test_alphabet(), Default::default()).unwrap();
+    let good = writer.trie().path(&[Event::camera(), Event::background()]);
+    writer.trie().child(good, Event::background());
+    let mut b = writer.new_block();
+    b.add(PixelId(0), good, 0, [1.0; 3]);
+    writer.submit(b).unwrap();
+    let e = writer.finish().unwrap_err();
+    assert!(
+        e.to_string().contains("CBB") && e.to_string().contains("nothing may follow"),
+        "{e}"
+    );
+}
+
+#[test]
+fn labels_lpe_syntax_cannot_name_are_refused_at_create() {
+    let dir = TempDir::new("labels");
+    for (table, name) in [("object", "it's"), ("material", ""), ("light", "'")] {
+        let mut a = test_alphabet();
+        match table {
+            "object" => a.objects.intern(name),
+            "material" => a.materials.intern(name),
+            _ => a.lights.intern(name),
+        };
+        let e =
+            LogWriter::create(dir.path("x.plog"), info(1, 1), &a, Default::default()).unwrap_err();
+        assert!(matches!(e.kind, LogErrorKind::Usage(_)), "{e}");
+        let msg = e.to_string();
+        assert!(msg.contains(table), "{msg}");
+        if name.is_empty() {
+            assert!(msg.contains("empty"), "{msg}");
+        } else {
+            assert!(msg.contains(&format!("{name:?}")), "{msg}");
+        }
+    }
+    assert!(dir.names().is_empty());
+}
+
+#[test]
+fn pixel_ids_checked() {
+    assert_eq!(PixelId::new(3, 2, 4), PixelId(11));
+    assert_eq!(PixelId::checked(3, 2, 4), Some(PixelId(11)));
+    assert_eq!(PixelId::checked(4, 2, 4), None);
+    assert_eq!(PixelId::checked(0, u32::MAX, 2), None);
+}
+
+#[cfg(debug_assertions)]
+#[test]
+#[should_panic(expected = "outside an image 4 pixels wide")]
+fn pixel_id_new_asserts_x_inside_the_width_in_debug_builds() {
+    let _ = PixelId::new(4, 0, 4);
+}
+
+#[cfg(unix)]
+#[test]
+fn only_a_regular_file_at_the_path_is_replaced() {
+    use std::os::unix::fs::FileTypeExt;
+    use std::os::unix::net::UnixListener;
+    let dir = TempDir::new("targets");
+    let a = test_alphabet();
+    let create = |p: &Path| LogWriter::create(p, info(2, 1), &a, Default::default());
+    // A regular file is replaced.
+    let file = dir.path("old.plog");
+    std::fs::write(&file, b"old render").unwrap();
+    let w = create(&file).unwrap();
+    w.submit(one_block(&w, 0..2)).unwrap();
+    w.finish().unwrap();
+    assert!(LogReader::open(&file).unwrap().verify().ok);
+    // A FIFO, a socket, a symbolic link (even to a regular file), a folder: refused.
+    let fifo = dir.path("fifo");
+    assert!(
+        Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let sock = dir.path("sock");
+    let _listener = UnixListener::bind(&sock).unwrap();
+    let link = dir.path("link");
+    std::os::unix::fs::symlink(&file, &link).unwrap();
+    let folder = dir.path("folder");
+    std::fs::create_dir(&folder).unwrap();
+    for (p, what) in [
+        (&fifo, "a FIFO"),
+        (&sock, "a socket"),
+        (&link, "a symbolic link"),
+        (&folder, "a folder"),
+    ] {
+        let e = create(p).unwrap_err();
+        assert!(matches!(e.kind, LogErrorKind::Usage(_)), "{e}");
+        assert!(e.to_string().contains(what), "{e}");
+    }
+    assert!(
+        std::fs::symlink_metadata(&fifo)
+            .unwrap()
+            .file_type()
+            .is_fifo()
+    );
+    // Something appearing under the name after `create` is not replaced either.
+    let late = dir.path("late.plog");
+    let w = create(&late).unwrap();
+    w.submit(one_block(&w, 0..2)).unwrap();
+    assert!(
+        Command::new("mkfifo")
+            .arg(&late)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let e = w.finish().unwrap_err();
+    assert!(e.to_string().contains("a FIFO"), "{e}");
+    assert!(
+        std::fs::symlink_metadata(&late)
+            .unwrap()
+            .file_type()
+            .is_fifo()
+    );
+    // Nothing but what the test made is left.
+    let mut names = dir.names();
+    names.retain(|n| {
+        !["fifo", "sock", "link", "folder", "late.plog", "old.plog"].contains(&n.as_str())
+    });
+    assert!(names.is_empty(), "{names:?}");
+}
+
+#[test]
+fn of_two_writers_on_one_path_the_last_finish_wins() {
+    let dir = TempDir::new("two-writers");
+    let path = dir.path("x.plog");
+    let a = test_alphabet();
+    let first = LogWriter::create(&path, info(2, 1), &a, Default::default()).unwrap();
+    let second = LogWriter::create(&path, info(3, 1), &a, Default::default()).unwrap();
+    second.submit(one_block(&second, 0..3)).unwrap();
+    first.submit(one_block(&first, 0..2)).unwrap();
+    second.finish().unwrap();
+    first.finish().unwrap();
+    assert_eq!(LogReader::open(&path).unwrap().header().info.width, 2);
+    assert_eq!(dir.names(), ["x.plog"]);
 }

@@ -33,7 +33,7 @@
 //!
 //! Other layers: [`spec`] turns user input (expression text, presets, LPE files) into
 //! [`LpeSpec`]s with layer-safe names; [`explain`] breaks a pixel or region down into its
-//! event strings and says why an expression did or did not take each; [`strings`] lists a
+//! event strings and says why an expression did or did not take each; [`strings`](mod@strings) lists a
 //! log's distinct strings with their energy.
 
 pub mod explain;

@@ -81,16 +81,23 @@ pub fn pixels_bit_eq(a: &[PixelData], b: &[PixelData]) -> bool {
     a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.bit_eq(y))
 }
 
-/// Counts of what a builder was given.
+/// Counts of what a builder was given: the log header's value counts are their sums over
+/// the submitted blocks (see `docs/log-format.md` §2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct ValueCounts {
+    /// Every [`BlockBuilder::add`] call, dropped ones included.
     pub contributions: u64,
+    /// Contributions with a NaN or infinite component, plus aggregated sums of finite
+    /// values that overflow f32 (one each).
     pub nonfinite: u64,
+    /// Finite contributions with a negative component.
     pub negative: u64,
+    /// Contributions (and overflowing sums) left out under [`ValuePolicy::DropAndCount`].
     pub dropped: u64,
 }
 
 impl ValueCounts {
+    /// Adds `o`'s counts to these.
     pub fn add(&mut self, o: &ValueCounts) {
         self.contributions += o.contributions;
         self.nonfinite += o.nonfinite;
@@ -228,6 +235,8 @@ pub struct BlockBuilder {
     /// The open pixel and its sample count and entries (same layout as the closed columns).
     open: Option<u32>,
     open_samples: u32,
+    /// The first pixel whose sample count overflowed `u32`.
+    samples_overflow: Option<u32>,
     open_nodes: Vec<u32>,
     open_sums: Vec<[f64; 3]>,
     open_list: Vec<Entry>,
@@ -247,6 +256,12 @@ pub(crate) struct ColumnScratch {
 }
 
 impl BlockBuilder {
+    /// An empty block for `mode` and `policy`. A block for a [`LogWriter`] must have the
+    /// writer's mode and policy (its `submit` refuses another): make it with
+    /// [`LogWriter::new_block`].
+    ///
+    /// [`LogWriter`]: crate::log::LogWriter
+    /// [`LogWriter::new_block`]: crate::log::LogWriter::new_block
     pub fn new(mode: LogMode, policy: ValuePolicy) -> BlockBuilder {
         BlockBuilder {
             mode,
@@ -260,6 +275,7 @@ impl BlockBuilder {
             list: Vec::new(),
             open: None,
             open_samples: 0,
+            samples_overflow: None,
             open_nodes: Vec::new(),
             open_sums: Vec::new(),
             open_list: Vec::new(),
@@ -329,11 +345,28 @@ impl BlockBuilder {
 
     /// Adds `n` to the pixel's sample count (call once per sample, or once per pixel with
     /// the total; a pixel with samples but no contribution is stored too).
+    ///
+    /// A count that would pass `u32::MAX` stays at `u32::MAX` and the block remembers the
+    /// pixel: [`LogWriter::submit`](crate::log::LogWriter::submit) refuses the block, naming
+    /// it (as it refuses a count above the log's declared sample range).
     pub fn add_samples(&mut self, pixel: PixelId, n: u32) {
         if self.open != Some(pixel.0) {
             self.select(pixel.0);
         }
-        self.open_samples += n;
+        self.open_samples = match self.open_samples.checked_add(n) {
+            Some(total) => total,
+            None => {
+                self.samples_overflow.get_or_insert(pixel.0);
+                u32::MAX
+            }
+        };
+    }
+
+    /// The first pixel whose sample count passed `u32::MAX` in
+    /// [`add_samples`](BlockBuilder::add_samples), if any (since the last
+    /// [`clear`](BlockBuilder::clear)).
+    pub fn samples_overflow(&self) -> Option<PixelId> {
+        self.samples_overflow.map(PixelId)
     }
 
     /// Makes `pixel` the open one: closes the open pixel, reopens `pixel` if it was closed.
@@ -429,18 +462,29 @@ impl BlockBuilder {
         self.open.is_none() && self.runs.is_empty()
     }
 
+    /// The value counts of the contributions added so far (aggregated sums that overflow
+    /// f32 are counted when the block's columns are taken, by
+    /// [`LogWriter::submit`](crate::log::LogWriter::submit) or
+    /// [`into_pixels`](BlockBuilder::into_pixels)).
     pub fn counts(&self) -> ValueCounts {
         self.counts
     }
 
+    /// The log mode the block was made for.
     pub fn mode(&self) -> LogMode {
         self.mode
+    }
+
+    /// The value policy the block was made for.
+    pub fn policy(&self) -> ValuePolicy {
+        self.policy
     }
 
     /// Empties the builder, keeping its memory for the next block.
     pub fn clear(&mut self) {
         self.open = None;
         self.open_samples = 0;
+        self.samples_overflow = None;
         self.open_nodes.clear();
         self.open_sums.clear();
         self.open_list.clear();
@@ -473,17 +517,22 @@ impl BlockBuilder {
         out.nodes.clear();
         out.rgb.clear();
         out.samples.clear();
-        out.pixels
-            .extend(runs.iter().map(|r| (r.pixel, r.samples, r.len)));
         for r in &runs {
             let range = r.start..r.start + r.len as usize;
             match self.mode {
                 LogMode::Aggregated => {
-                    out.nodes.extend_from_slice(&self.nodes[range.clone()]);
-                    out.rgb
-                        .extend(self.sums[range].iter().map(|s| s.map(|v| v as f32)));
+                    let before = out.nodes.len();
+                    for (&node, sum) in self.nodes[range.clone()].iter().zip(&self.sums[range]) {
+                        if let Some(rgb) = round_sum(&mut self.counts, self.policy, sum) {
+                            out.nodes.push(node);
+                            out.rgb.push(rgb);
+                        }
+                    }
+                    let len = (out.nodes.len() - before) as u32;
+                    out.pixels.push((r.pixel, r.samples, len));
                 }
                 LogMode::Samples => {
+                    out.pixels.push((r.pixel, r.samples, r.len));
                     for e in &self.list[range] {
                         out.nodes.push(e.node);
                         out.rgb.push(e.rgb);
@@ -503,13 +552,16 @@ impl BlockBuilder {
                 let range = r.start..r.start + r.len as usize;
                 let entries = match self.mode {
                     LogMode::Aggregated => {
+                        let (counts, policy) = (&mut self.counts, self.policy);
                         let mut e: Vec<Entry> = self.nodes[range.clone()]
                             .iter()
                             .zip(&self.sums[range])
-                            .map(|(&node, s)| Entry {
-                                node,
-                                sample: 0,
-                                rgb: s.map(|v| v as f32),
+                            .filter_map(|(&node, s)| {
+                                Some(Entry {
+                                    node,
+                                    sample: 0,
+                                    rgb: round_sum(counts, policy, s)?,
+                                })
                             })
                             .collect();
                         // One entry per node: the order among equal keys cannot matter.
@@ -532,6 +584,23 @@ impl BlockBuilder {
             .collect();
         (out, self.counts)
     }
+}
+
+/// An aggregated sum rounded to the f32 it is stored as. A sum of finite values that
+/// overflows f32 (rounds to ±infinity) counts as one non-finite contribution, and is dropped
+/// (`None`, counted as dropped) under [`ValuePolicy::DropAndCount`]: the log's counts then
+/// tell that finite light became infinite.
+#[inline]
+fn round_sum(counts: &mut ValueCounts, policy: ValuePolicy, sum: &[f64; 3]) -> Option<[f32; 3]> {
+    let rgb = sum.map(|v| v as f32);
+    if rgb.iter().any(|v| v.is_infinite()) && sum.iter().all(|v| v.is_finite()) {
+        counts.nonfinite += 1;
+        if policy == ValuePolicy::DropAndCount {
+            counts.dropped += 1;
+            return None;
+        }
+    }
+    Some(rgb)
 }
 
 /// Sizes of one block, per segment, for `pathlog info`.

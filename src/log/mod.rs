@@ -8,7 +8,7 @@
 //! trie of [`Event`](crate::event::Event)s) and RGB contributions per pixel.
 //!
 //! Layers:
-//! - [`format`]: constants, the serde header, the fixed-size block header;
+//! - [`format`](mod@format): constants, the serde header, the fixed-size block header;
 //! - [`trie`]: the concurrent trie builder and the finished, preorder-numbered [`trie::PathTrie`];
 //! - [`block`]: accumulating one block of pixels, encoding and decoding it (zero-copy for
 //!   raw blocks);
@@ -33,9 +33,29 @@ pub use writer::{FinishTimes, LogSummary, LogWriter, WriterOptions};
 pub struct PixelId(pub u32);
 
 impl PixelId {
+    /// The id of pixel (`x`, `y`) of an image `width` pixels wide: `y * width + x`.
+    ///
+    /// Requires `x < width` (and an id below 2^32): an `x` at or beyond the width would
+    /// silently name a pixel of a later row. This is checked by a `debug_assert!` only (the
+    /// constructor is on a renderer's hot path); [`PixelId::checked`] checks always.
+    #[inline]
     pub fn new(x: u32, y: u32, width: u32) -> PixelId {
-        PixelId(y * width + x)
+        debug_assert!(
+            x < width,
+            "pixel x {x} is outside an image {width} pixels wide"
+        );
+        PixelId(y.wrapping_mul(width).wrapping_add(x))
     }
+
+    /// [`PixelId::new`], or `None` if `x >= width` or the id does not fit 32 bits.
+    pub fn checked(x: u32, y: u32, width: u32) -> Option<PixelId> {
+        if x >= width {
+            return None;
+        }
+        y.checked_mul(width)?.checked_add(x).map(PixelId)
+    }
+
+    /// The (x, y) of this id in an image `width` pixels wide (`width` must not be 0).
     pub fn xy(self, width: u32) -> (u32, u32) {
         (self.0 % width, self.0 / width)
     }

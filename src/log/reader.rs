@@ -38,7 +38,7 @@ use crate::log::format::{
     FRAME_LEN, Footer, LogHeader, LogMode, MAGIC, PREAMBLE_LEN, SECTION_HEADER, SECTION_INDEX,
     SECTION_TRIE, SectionFrame, VERSION, ValuePolicy, align_up, crc32, u32_at, u64_at,
 };
-use crate::log::trie::{NodeId, PathTrie};
+use crate::log::trie::{NodeId, PathTrie, SHAPE_COMPLETE};
 
 /// Offset of the header section (right after the padded preamble).
 const HEADER_OFFSET: u64 = ALIGN;
@@ -1263,7 +1263,10 @@ impl LogReader {
     /// Checks the whole log: decodes every block in parallel (payload CRC, contents, node and
     /// pixel ids), checks the per-pixel entry order, recounts pixels, entries and samples and
     /// compares them with the header, checks pixel ranges are disjoint and increasing, pixels
-    /// inside the crop window, the value counts' relations, and that padding bytes are zero.
+    /// inside the crop window, entries only on complete paths (`C`, scattering events, one
+    /// terminator) and every trie node a prefix of one, sample counts within the sample
+    /// range's length and (samples mode) sample indices inside it, the sample range within
+    /// the samples per pixel, the value counts' relations, and that padding bytes are zero.
     pub fn verify(&self) -> VerifyReport {
         struct Stats {
             pixels: u64,
@@ -1277,6 +1280,11 @@ impl LogReader {
         let info = &self.header.info;
         let crop = info.crop;
         let width = info.width.max(1);
+        let (s0, s1) = info.sample_range;
+        let most_samples = s1.saturating_sub(s0);
+        let samples_mode = self.header.mode == LogMode::Samples;
+        // Entries belong on complete paths only (C, scattering events, one terminator).
+        let (shapes, bad_node) = self.trie.shapes();
         let results = self.par_map_blocks(|i, v| {
             let e = &self.blocks[i];
             let mut problems = Vec::new();
@@ -1302,6 +1310,66 @@ impl LogReader {
                     )
                     .in_block(v.header.index),
                 );
+            }
+            let incomplete = v.pixels.iter().find_map(|s| {
+                (s.start as usize..s.start as usize + s.len as usize)
+                    .map(|j| v.node(j))
+                    .find(|&n| {
+                        n != NodeId::ROOT.0
+                            && shapes
+                                .get(n as usize)
+                                .is_some_and(|&sh| sh != SHAPE_COMPLETE)
+                    })
+                    .map(|n| (s, n))
+            });
+            if let Some((s, n)) = incomplete {
+                let (x, y) = s.pixel.xy(width);
+                problems.push(
+                    LogError::inconsistent(
+                        format!(
+                            "pixel ({x}, {y}) has an entry on node {n} ({}), which is not a \
+                             complete path (C, scattering events, then one terminator)",
+                            self.trie.event_string(NodeId(n)).display(&self.alphabet)
+                        ),
+                        e.offset,
+                    )
+                    .in_block(v.header.index),
+                );
+            }
+            if let Some(s) = v.pixels.iter().find(|s| s.samples > most_samples) {
+                let (x, y) = s.pixel.xy(width);
+                problems.push(
+                    LogError::inconsistent(
+                        format!(
+                            "pixel ({x}, {y}) has {} samples, more than the {most_samples} of \
+                             the sample range {s0}..{s1}",
+                            s.samples
+                        ),
+                        e.offset,
+                    )
+                    .in_block(v.header.index),
+                );
+            }
+            if samples_mode {
+                let outside = v.pixels.iter().find_map(|s| {
+                    (s.start as usize..s.start as usize + s.len as usize)
+                        .map(|j| v.sample(j))
+                        .find(|k| !(s0..s1).contains(k))
+                        .map(|k| (s, k))
+                });
+                if let Some((s, k)) = outside {
+                    let (x, y) = s.pixel.xy(width);
+                    problems.push(
+                        LogError::inconsistent(
+                            format!(
+                                "pixel ({x}, {y}) has an entry of sample index {k}, outside \
+                                 the sample range {s0}..{s1}"
+                            ),
+                            e.offset,
+                        )
+                        .in_block(v.header.index),
+                    );
+                }
             }
             if let Some((x0, y0, x1, y1)) = crop {
                 if let Some(s) = v.pixels.iter().find(|s| {
@@ -1444,6 +1512,21 @@ impl LogReader {
             counts_bad(format!(
                 "sample range {}..{} is reversed",
                 info.sample_range.0, info.sample_range.1
+            ));
+        }
+        if info.sample_range.1 > info.spp {
+            counts_bad(format!(
+                "sample range {}..{} ends beyond the {} samples per pixel",
+                info.sample_range.0, info.sample_range.1, info.spp
+            ));
+        }
+        if let Some((n, why)) = bad_node {
+            whole.push(LogError::inconsistent(
+                format!(
+                    "trie node {n} ({}) is no prefix of a complete path: {why}",
+                    self.trie.event_string(NodeId(n)).display(&self.alphabet)
+                ),
+                self.layout.map_or(HEADER_OFFSET, |l| l.trie_offset),
             ));
         }
         if let Some(l) = self.layout {

@@ -20,6 +20,12 @@ use crate::event::{
 use crate::log::error::{LogError, LogErrorKind};
 
 /// A trie node id. In a finished log, ids are in depth-first preorder.
+///
+/// **An id carries no owner: it is only meaningful for the [`TrieBuilder`] (or the
+/// [`LogWriter`](crate::log::LogWriter)'s trie, or the finished trie) that made it.** An id
+/// from another builder — one cached from a previous writer, say — is usually also a valid
+/// id of this one, of some other path: nothing can detect the mix-up, and the light is
+/// logged under the wrong path. Make ids anew for every writer.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
 pub struct NodeId(pub u32);
 
@@ -29,6 +35,29 @@ impl NodeId {
 
     pub fn index(self) -> usize {
         self.0 as usize
+    }
+}
+
+/// [`PathTrie::shapes`]: the root (the empty path).
+pub const SHAPE_ROOT: u8 = 0;
+/// [`PathTrie::shapes`]: `C` and scattering events, a proper prefix of complete paths.
+pub const SHAPE_PREFIX: u8 = 1;
+/// [`PathTrie::shapes`]: a complete path (`C`, scattering events, one terminator).
+pub const SHAPE_COMPLETE: u8 = 2;
+/// [`PathTrie::shapes`]: no prefix of a complete path.
+pub const SHAPE_BAD: u8 = 3;
+
+/// The shape of a node of event type `ty` whose parent has shape `parent`, or why it is
+/// no prefix of a complete path (its parent is not [`SHAPE_BAD`]).
+pub(crate) fn shape_step(parent: u8, ty: EventType) -> Result<u8, &'static str> {
+    match (parent, ty) {
+        (SHAPE_ROOT, EventType::Camera) => Ok(SHAPE_PREFIX),
+        (SHAPE_ROOT, _) => Err("a path begins with the camera event C"),
+        (SHAPE_PREFIX, EventType::Camera) => Err("the camera event C only begins a path"),
+        (SHAPE_PREFIX, t) if t.is_terminator() => Ok(SHAPE_COMPLETE),
+        (SHAPE_PREFIX, _) => Ok(SHAPE_PREFIX),
+        (SHAPE_COMPLETE, _) => Err("its parent ends a path (L, O or B); nothing may follow it"),
+        _ => Err("its parent is no prefix of a complete path"),
     }
 }
 
@@ -76,6 +105,9 @@ impl Default for TrieCache {
 }
 
 /// Builds the trie concurrently, in either of two ways (both may be used in one builder):
+///
+/// The [`NodeId`]s it hands out are only meaningful for this builder: never give them to
+/// another builder (or writer), where they name other paths without any error.
 ///
 /// - **Shared**: any number of threads call [`TrieBuilder::child`] (or
 ///   [`TrieBuilder::intern`] once per distinct event and then [`TrieBuilder::child_key`]);
@@ -1112,6 +1144,28 @@ impl PathTrie {
     /// Whether node `n` ends a complete path (its event is `L`, `O` or `B`).
     pub fn is_terminal(&self, n: NodeId) -> bool {
         self.event(n).is_some_and(|e| e.ty.is_terminator())
+    }
+
+    /// Each node's shape ([`SHAPE_ROOT`], [`SHAPE_PREFIX`], [`SHAPE_COMPLETE`] or
+    /// [`SHAPE_BAD`]: not a prefix of a complete path, as are its descendants), and the first
+    /// bad node in id order with why. A complete path is `C`, scattering events, then one
+    /// terminator; entries belong on complete paths only.
+    pub fn shapes(&self) -> (Vec<u8>, Option<(u32, &'static str)>) {
+        let mut shape = vec![SHAPE_ROOT; self.len()];
+        let mut first = None;
+        for i in 1..shape.len() {
+            let parent = shape[self.parents[i] as usize];
+            shape[i] = match shape_step(parent, self.events[i].ty) {
+                Ok(s) => s,
+                Err(why) => {
+                    if parent != SHAPE_BAD {
+                        first.get_or_insert((i as u32, why));
+                    }
+                    SHAPE_BAD
+                }
+            };
+        }
+        (shape, first)
     }
 
     /// Number of nodes that end a path.

@@ -5,6 +5,9 @@
 //!
 //! 1. Build the label tables (an [`Alphabet`]: object, material and light names) and the
 //!    [`RenderInfo`], then [`LogWriter::create`] the log.
+//!    A [`NodeId`] is only meaningful for the writer whose trie made it: **never keep node
+//!    ids from one writer for the next** — an id cached from a previous writer is usually
+//!    a valid id of the new one too, for another path, and nothing can tell them apart.
 //! 2. While tracing, extend each path one event at a time with
 //!    [`writer.trie().child(parent, event)`](TrieBuilder::child), starting from
 //!    [`NodeId::ROOT`] (the first event is usually [`Event::camera`]). The trie is shared by
@@ -155,7 +158,7 @@ use crate::log::format::{
 };
 #[cfg(doc)]
 use crate::log::trie::LocalTrie;
-use crate::log::trie::{FinishedTrie, NodeId, TrieBuilder};
+use crate::log::trie::{FinishedTrie, NodeId, SHAPE_COMPLETE, SHAPE_ROOT, TrieBuilder, shape_step};
 
 /// zstd level of the trie section: level 3 makes it only ~0.3 % smaller than level 1 and
 /// takes ~25 % longer (a 4.2 MB trie of a 128² cbox render at unbounded depth).
@@ -177,8 +180,9 @@ fn compress_frames(raw: &[u8], level: i32) -> std::io::Result<Vec<u8>> {
 /// Distinguishes the temporary files of several writers in one process.
 static WRITER_COUNTER: AtomicU64 = AtomicU64::new(0);
 
-/// How a log is written. The default is aggregated mode, exact f32 colours, zstd level 1
-/// blocks, and keeping non-finite and negative values (they are counted either way).
+/// How a log is written. The default is aggregated mode, exact f32 colours, raw
+/// (uncompressed) blocks, and keeping non-finite and negative values (they are counted
+/// either way).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct WriterOptions {
     /// One entry per (pixel, path) with the summed colour, or one per contribution.
@@ -338,6 +342,13 @@ fn validate_info(info: &RenderInfo) -> Result<(), LogError> {
             "the sample range [{s0}, {s1}) ends before it starts"
         )));
     }
+    if s1 > info.spp {
+        return Err(LogError::usage(format!(
+            "the sample range [{s0}, {s1}) ends beyond the render's {} samples per pixel \
+             (RenderInfo::spp)",
+            info.spp
+        )));
+    }
     let bad_crop = info
         .crop
         .filter(|&(x0, y0, x1, y1)| x0 >= x1 || y0 >= y1 || x1 > info.width || y1 > info.height);
@@ -347,6 +358,83 @@ fn validate_info(info: &RenderInfo) -> Result<(), LogError> {
              outside the {} × {} image",
             info.width, info.height
         )));
+    }
+    Ok(())
+}
+
+/// Checks that the log may be put at `path`: nothing is there, or a regular file (which
+/// `finish` replaces). A folder, a symbolic link (the rename would replace the link, not the
+/// file it points to), a FIFO, a socket or a device node is refused with a usage error.
+fn check_target(path: &Path) -> Result<(), LogError> {
+    let shown = || path.display().to_string();
+    let meta = match fs::symlink_metadata(path) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(LogError::io(&e, 0).with_path(shown())),
+    };
+    let t = meta.file_type();
+    if t.is_file() {
+        return Ok(());
+    }
+    let what = if t.is_dir() {
+        "a folder"
+    } else if t.is_symlink() {
+        "a symbolic link (the log would replace the link, not what it points to; give the \
+         target's own path)"
+    } else {
+        special_file_kind(&t)
+    };
+    Err(LogError::usage(format!(
+        "the log's path is {what}, not a regular file: a log only replaces a regular file \
+         (remove it or choose another path)"
+    ))
+    .with_path(shown()))
+}
+
+#[cfg(unix)]
+fn special_file_kind(t: &fs::FileType) -> &'static str {
+    use std::os::unix::fs::FileTypeExt;
+    if t.is_fifo() {
+        "a FIFO"
+    } else if t.is_socket() {
+        "a socket"
+    } else if t.is_block_device() {
+        "a block device"
+    } else if t.is_char_device() {
+        "a character device"
+    } else {
+        "a special file"
+    }
+}
+
+#[cfg(not(unix))]
+fn special_file_kind(_t: &fs::FileType) -> &'static str {
+    "a special file"
+}
+
+/// Checks that LPE syntax can name every label: none is empty or holds `'` (a quoted label
+/// ends at the first `'`; see docs/lpe-language.md, Labels).
+fn check_labels(a: &Alphabet) -> Result<(), LogError> {
+    let tables = [
+        ("object", &a.objects),
+        ("material", &a.materials),
+        ("light", &a.lights),
+    ];
+    for (table, t) in tables {
+        for (id, name) in t.names().iter().enumerate() {
+            if name.is_empty() {
+                return Err(LogError::usage(format!(
+                    "the {table} label table's entry {id} is empty: light path expressions \
+                     cannot name an empty label"
+                )));
+            }
+            if name.contains('\'') {
+                return Err(LogError::usage(format!(
+                    "the {table} label {name:?} (id {id}) contains `'`, which light path \
+                     expressions cannot name (a quoted label ends at the first `'`)"
+                )));
+            }
+        }
     }
     Ok(())
 }
@@ -558,9 +646,30 @@ fn merged_order(views: &[BlockView<'_>]) -> Vec<(u32, u32)> {
     order
 }
 
-/// A pixel's entry whose node has no final id, or two entries of the pixel whose different
-/// builder ids are one path (made by two trie handles): (pixel, builder id, other id).
-type BadEntry = (u32, u32, Option<u32>);
+/// What is wrong with an entry of a pixel, found while encoding the final blocks.
+#[derive(Debug, Clone, Copy)]
+enum BadEntry {
+    /// Its builder id has no final id (never made).
+    Unmade { pixel: u32, node: u32 },
+    /// Two entries' different builder ids are one path (made by two trie handles).
+    Twice { pixel: u32, node: u32, other: u32 },
+    /// Its (final) node is not a complete path.
+    Incomplete { pixel: u32, node: u32 },
+}
+
+/// The shape of each final trie node's event string ([`SHAPE_COMPLETE`] and the other
+/// `SHAPE_*` of the trie module), in one pass over the preorder (a parent's id is below its
+/// child's), or the first node (in id order) that is no prefix of a complete path, and why.
+fn node_shapes(trie: &FinishedTrie) -> Result<Vec<u8>, (usize, &'static str)> {
+    // The distinct events' types, looked up per node by rank (a small table).
+    let types: Vec<crate::event::EventType> = trie.events.iter().map(|e| e.ty).collect();
+    let mut shape = vec![SHAPE_ROOT; trie.parents.len()];
+    for i in 1..shape.len() {
+        let parent = shape[trie.parents[i] as usize];
+        shape[i] = shape_step(parent, types[trie.ranks[i] as usize]).map_err(|why| (i, why))?;
+    }
+    Ok(shape)
+}
 
 /// Encodes final block number `number`: the pixels `spans` (in pixel order) of `views`,
 /// renumbered with `perm` (builder id → final id) and re-sorted.
@@ -568,6 +677,7 @@ fn encode_out_block(
     views: &[BlockView<'_>],
     spans: &[(u32, u32)],
     perm: &[u32],
+    shapes: &[u8],
     opts: &WriterOptions,
     n_nodes: u32,
     number: u32,
@@ -593,18 +703,30 @@ fn encode_out_block(
         let span = v.pixels[k as usize];
         pixels.push((span.pixel.0, span.samples, span.len));
         let range = span.start..span.start + span.len;
-        let unmade = |k: u32| (span.pixel.0, v.node(k as usize), None);
+        let pixel = span.pixel.0;
+        let unmade = |k: u32| BadEntry::Unmade {
+            pixel,
+            node: v.node(k as usize),
+        };
         // Equal final ids in one pixel must be one builder id (see `LocalTrie`).
         let twice = |a: u32, b: u32| {
             let (a, b) = (v.node(a as usize), v.node(b as usize));
-            (a != b).then_some((span.pixel.0, a, Some(b)))
+            (a != b).then_some(BadEntry::Twice {
+                pixel,
+                node: a,
+                other: b,
+            })
         };
+        let incomplete = |node: u32| BadEntry::Incomplete { pixel, node };
         if samples_mode {
             by_node_sample.clear();
             for k in range {
                 let node = perm[v.node(k as usize) as usize];
                 if node == u32::MAX {
                     return Err(unmade(k));
+                }
+                if shapes[node as usize] != SHAPE_COMPLETE {
+                    return Err(incomplete(node));
                 }
                 by_node_sample.push((node, v.sample(k as usize), k));
             }
@@ -625,6 +747,9 @@ fn encode_out_block(
                 let node = perm[v.node(k as usize) as usize];
                 if node == u32::MAX {
                     return Err(unmade(k));
+                }
+                if shapes[node as usize] != SHAPE_COMPLETE {
+                    return Err(incomplete(node));
                 }
                 by_node.push(u64::from(node) << 32 | u64::from(k));
             }
@@ -806,11 +931,22 @@ impl LogWriter {
     /// creates the spill file `<path>.spill-<pid>-<n>` in `path`'s folder, which must exist.
     /// Nothing is created under `path` itself until [`finish`](LogWriter::finish). The
     /// alphabet is copied: its tables, in id order, become the log's label tables, and every
-    /// event in the trie must fit them.
+    /// event in the trie must fit them. Every label must be nameable in LPE syntax: not
+    /// empty and without `'` (which ends a quoted label).
+    ///
+    /// # What may be at `path`
+    /// Nothing, or a regular file: `finish` replaces it (renders are re-run over their
+    /// outputs). Anything else — a folder, a symbolic link (the rename would replace the
+    /// link itself, not the file it points to: give the target's own path), a FIFO, a
+    /// socket, a device node — is refused here, and again just before `finish` renames the
+    /// log into place. Two writers on one path do not see each other: each finishes into
+    /// place in turn, and the last `finish` wins.
     ///
     /// # Errors
-    /// [`LogErrorKind::Usage`](crate::log::LogErrorKind::Usage) for invalid settings or a
-    /// missing folder (naming it), [`LogErrorKind::Io`](crate::log::LogErrorKind::Io) if the
+    /// [`LogErrorKind::Usage`] for invalid settings
+    /// (among them a sample range ending beyond `info.spp`, a label that is empty or holds
+    /// `'`, naming it and its table), a missing folder (naming it) or something other than
+    /// a regular file at `path`; [`LogErrorKind::Io`] if the
     /// spill file cannot be created.
     pub fn create(
         path: impl AsRef<Path>,
@@ -821,6 +957,7 @@ impl LogWriter {
         let path = path.as_ref();
         let shown = path.display().to_string();
         validate_info(&info).map_err(|e| e.with_path(shown.clone()))?;
+        check_labels(alphabet).map_err(|e| e.with_path(shown.clone()))?;
         if let BlockCodec::Zstd(level) = opts.codec {
             let range = zstd::compression_level_range();
             if !range.contains(&level) {
@@ -846,9 +983,7 @@ impl LogWriter {
             ))
             .with_path(shown));
         }
-        if path.is_dir() {
-            return Err(LogError::usage("the log's path is a folder").with_path(shown));
-        }
+        check_target(path)?;
         let n = WRITER_COUNTER.fetch_add(1, Ordering::Relaxed);
         let pid = std::process::id();
         let sibling = |kind: &str| {
@@ -903,8 +1038,10 @@ impl LogWriter {
     /// kept in memory after this returns.
     ///
     /// # Errors
-    /// A usage error, and nothing is stored, if the block was made for another mode, a
-    /// pixel id is outside the image, an entry is on [`NodeId::ROOT`] (the empty path), a
+    /// A usage error, and nothing is stored, if the block was made for another mode or value
+    /// policy, a pixel's sample count passed `u32::MAX` or exceeds the sample range's length
+    /// (`sample_range.1 - sample_range.0`), in samples mode an entry's sample index is
+    /// outside `sample_range`, a pixel id is outside the image, an entry is on [`NodeId::ROOT`] (the empty path), a
     /// node id is beyond the ids [`trie`](LogWriter::trie)
     /// has handed out (one inside them that was never made is refused by `finish`, which
     /// also refuses a pixel holding one path under two trie handles' ids), or a pixel was
@@ -935,12 +1072,28 @@ impl LogWriter {
                 self.opts.mode
             )));
         }
+        if block.policy() != self.opts.policy {
+            return Err(LogError::usage(format!(
+                "a block built for value policy {:?} was submitted to a log with policy {:?} \
+                 (make blocks with LogWriter::new_block)",
+                block.policy(),
+                self.opts.policy
+            )));
+        }
+        if let Some(pixel) = block.samples_overflow() {
+            let (x, y) = pixel.xy(self.info.width);
+            return Err(LogError::usage(format!(
+                "pixel ({x}, {y}) (id {}): its sample count (add_samples) passes 2^32 - 1",
+                pixel.0
+            )));
+        }
         if let Some(e) = &lock(&self.spill).failed {
             return Err(e.clone());
         }
-        let counts = block.counts();
         let mut cols = std::mem::take(&mut block.scratch);
         block.columns(&mut cols);
+        // After `columns`, which counts aggregated sums that overflow f32.
+        let counts = block.counts();
         let result = self.spill_columns(&cols, &counts);
         block.scratch = cols;
         result
@@ -969,6 +1122,29 @@ impl LogWriter {
                 }
             }
         }
+        let (s0, s1) = self.info.sample_range;
+        let most = s1 - s0;
+        if let Some(&(pixel, n, _)) = cols.pixels.iter().find(|p| p.1 > most) {
+            let (x, y) = (pixel % self.info.width, pixel / self.info.width);
+            return Err(LogError::usage(format!(
+                "pixel ({x}, {y}) (id {pixel}) has {n} samples (add_samples), more than the \
+                 {most} of the log's sample range [{s0}, {s1}) (RenderInfo::sample_range)"
+            )));
+        }
+        if !cols.samples.iter().all(|s| (s0..s1).contains(s)) {
+            let mut at = 0usize;
+            for &(pixel, _, n) in &cols.pixels {
+                let range = at..at + n as usize;
+                at = range.end;
+                if let Some(&s) = cols.samples[range].iter().find(|s| !(s0..s1).contains(*s)) {
+                    let (x, y) = (pixel % self.info.width, pixel / self.info.width);
+                    return Err(LogError::usage(format!(
+                        "pixel ({x}, {y}) (id {pixel}): an entry of sample index {s}, outside \
+                         the log's sample range [{s0}, {s1}) (RenderInfo::sample_range)"
+                    )));
+                }
+            }
+        }
         let ids = self.trie.ids();
         // Node 0 is the root, the empty path: no contribution can travel it.
         let usable = |v: u32| v != NodeId::ROOT.0 && ids.contains(v);
@@ -986,10 +1162,14 @@ impl LogWriter {
                              string, from TrieBuilder::child"
                         )
                     } else {
+                        let handed = match ids.bound() {
+                            0 | 1 => "it has handed out no ids yet".to_string(),
+                            b => format!("it has handed out ids below {b} only"),
+                        };
                         format!(
                             "pixel id {pixel}: node id {node} was not made by this writer's \
-                             trie (ids below {} handed out)",
-                            ids.bound()
+                             trie ({handed}; node ids are only meaningful for the writer \
+                             whose trie made them)"
                         )
                     }));
                 }
@@ -1065,11 +1245,20 @@ impl LogWriter {
     /// removes the spill file (its memory is released on a thread of its own meanwhile),
     /// fsyncs the log, renames it to `path` and fsyncs the folder.
     ///
+    /// A regular file at `path` is replaced (atomically: a reader sees the old file or the
+    /// new one). If something else has appeared there since [`create`](LogWriter::create)
+    /// (a folder, a symbolic link, a FIFO, a socket, a device node), `finish` refuses to
+    /// replace it, with a usage error. Of two writers finishing at one path, the last one's
+    /// log is what remains.
+    ///
     /// # Errors
     /// A usage error naming the node and its event string if an event is invalid or uses a
-    /// label id outside the alphabet; naming the pixel if an entry's node id was never made
-    /// or one path has two handles' ids in a pixel; if nodes are not reachable from the root;
-    /// the first I/O error. Either way the temporary files are removed and nothing appears
+    /// label id outside the alphabet, or a node is no prefix of a complete path (`C` not
+    /// first, or anything after a terminator); naming the pixel if an entry's node id was
+    /// never made, one path has two handles' ids in a pixel, or an entry's node is not a
+    /// complete path (`C`, scattering events, one terminator: the bare `C` node, say); if
+    /// nodes are not reachable from the root; if something other than a regular file is at
+    /// `path`; the first I/O error. Either way the temporary files are removed and nothing appears
     /// under `path`.
     pub fn finish(self) -> Result<LogSummary, LogError> {
         self.finish_or_cancel(&AtomicBool::new(false))
@@ -1077,7 +1266,7 @@ impl LogWriter {
 
     /// [`finish`](LogWriter::finish), stopping as soon as it sees `cancel` set (checked
     /// between blocks and before the rename; a Ctrl-C handler sets it): then it returns a
-    /// [`LogErrorKind::Cancelled`](crate::log::LogErrorKind::Cancelled) error and, as on
+    /// [`LogErrorKind::Cancelled`] error and, as on
     /// any error, removes its temporary files, leaving nothing under `path`.
     ///
     /// # Errors
@@ -1165,7 +1354,7 @@ impl LogWriter {
             ))
             .with_path(self.final_path.display().to_string()));
         }
-        self.check_trie(&trie)?;
+        let shapes = self.check_trie(&trie)?;
         if let Some(e) = cancelled() {
             return Err(e);
         }
@@ -1250,15 +1439,35 @@ impl LogWriter {
         }
         let opts = self.opts;
         let (width, final_shown) = (self.info.width, self.final_path.display().to_string());
-        let bad_entry = |(pixel, node, other): BadEntry| {
-            let (x, y) = (pixel % width, pixel / width);
-            let why = match other {
-                None => format!("node id {node} was not made by this writer's trie"),
-                Some(o) => format!(
-                    "node ids {node} and {o} are one path, made by two trie handles \
-                     (a pixel's paths must come from one LocalTrie)"
+        let alphabet = &self.alphabet;
+        let trie_ref = &trie;
+        let bad_entry = |bad: BadEntry| {
+            let (pixel, why) = match bad {
+                BadEntry::Unmade { pixel, node } => (
+                    pixel,
+                    format!(
+                        "node id {node} was not made by this writer's trie (node ids are only \
+                         meaningful for the writer whose trie made them)"
+                    ),
+                ),
+                BadEntry::Twice { pixel, node, other } => (
+                    pixel,
+                    format!(
+                        "node ids {node} and {other} are one path, made by two trie handles \
+                         (a pixel's paths must come from one LocalTrie)"
+                    ),
+                ),
+                BadEntry::Incomplete { pixel, node } => (
+                    pixel,
+                    format!(
+                        "an entry on the node of {}, which is not a complete path (C, \
+                         scattering events, then one terminator: L, O or B); a contribution \
+                         needs the node of its whole event string",
+                        trie_ref.event_string(NodeId(node)).display(alphabet)
+                    ),
                 ),
             };
+            let (x, y) = (pixel % width, pixel / width);
             LogError::usage(format!("pixel ({x}, {y}) (id {pixel}): {why}"))
                 .with_path(final_shown.clone())
         };
@@ -1350,6 +1559,7 @@ impl LogWriter {
                     &views[c.blocks.clone()],
                     &orders[ci][range],
                     &perm,
+                    &shapes,
                     &opts,
                     n_nodes,
                     j as u32,
@@ -1429,6 +1639,8 @@ impl LogWriter {
         file.sync_all()
             .map_err(|e| LogError::io(&e, pos).with_path(tmp_shown.clone()))?;
         drop(file);
+        // Again: something may have appeared under the name since `create`.
+        check_target(&self.final_path)?;
         fs::rename(&self.tmp_path, &self.final_path)
             .map_err(|e| LogError::io(&e, 0).with_path(self.final_path.display().to_string()))?;
         if let Some(dir) = self.final_path.parent() {
@@ -1461,7 +1673,9 @@ impl LogWriter {
         })
     }
 
-    fn check_trie(&self, trie: &FinishedTrie) -> Result<(), LogError> {
+    /// Checks every event against the event model and the alphabet, and that every node is
+    /// a prefix of a complete path; returns each node's shape (see [`node_shapes`]).
+    fn check_trie(&self, trie: &FinishedTrie) -> Result<Vec<u8>, LogError> {
         // Each distinct event once; a bad one is named at its first node in preorder.
         let bad: Vec<Option<String>> = trie
             .events
@@ -1469,7 +1683,7 @@ impl LogWriter {
             .map(|e| check_event(e, &self.alphabet).err())
             .collect();
         if bad.iter().all(Option::is_none) {
-            return Ok(());
+            return self.shapes(trie);
         }
         let first = trie
             .ranks
@@ -1485,7 +1699,18 @@ impl LogWriter {
             ))
             .with_path(self.final_path.display().to_string()));
         }
-        Ok(())
+        self.shapes(trie)
+    }
+
+    /// [`node_shapes`], its error naming the node.
+    fn shapes(&self, trie: &FinishedTrie) -> Result<Vec<u8>, LogError> {
+        node_shapes(trie).map_err(|(i, why)| {
+            LogError::usage(format!(
+                "trie node {i} ({}): {why}",
+                trie.event_string(NodeId(i as u32)).display(&self.alphabet)
+            ))
+            .with_path(self.final_path.display().to_string())
+        })
     }
 }
 
