@@ -3,8 +3,8 @@
 //! One single-part scan-line file (increasing line order) whose channels are `R`, `G`, `B` for a plain (unnamed)
 //! layer and `name.R`, `name.G`, `name.B` for each named layer — the layout OpenEXR and
 //! OpenImageIO read as layers. String attributes go into the header. The file is written
-//! under a temporary name in the same folder and renamed, so a failed or interrupted write
-//! never leaves a partial image under the final name.
+//! under a temporary name in the same folder ([`crate::tempfile`]), synced and renamed, so a
+//! failed or interrupted write never leaves a partial image under the final name.
 //!
 //! Writing goes through exr's block API: each scan-line block is filled straight from the
 //! layers' pixels when the compressor asks for it, so memory stays at the few blocks in
@@ -12,8 +12,9 @@
 //! whose page faults alone cost about as much as the compression).
 
 use std::collections::{BTreeMap, HashMap};
+use std::fs::OpenOptions;
 use std::io::BufWriter;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use exr::block::writer::ChunksWriter;
 use exr::block::{BlockIndex, UncompressedBlock};
@@ -25,6 +26,8 @@ use exr::prelude::{
     ReadLayers, Text, Vec2, f16, read,
 };
 use smallvec::{SmallVec, smallvec};
+
+use crate::tempfile::Temporary;
 
 /// One RGB layer to write.
 #[derive(Debug, Clone, Copy)]
@@ -206,55 +209,47 @@ pub fn write_exr(
         max_samples_per_pixel: None,
     };
 
-    let tmp = temp_sibling(path);
-    // exr's `to_file` path: the file is created on the first write and deleted on an error,
-    // so failures (and their messages) come in the same order as before.
-    let result = exr::io::attempt_delete_file_on_write_error(&tmp, |file| {
-        exr::block::write(
-            BufWriter::new(file),
-            smallvec![header],
-            true,
-            |meta, writer| {
-                // Lazily, one block per step: the compressor keeps only a few blocks in
-                // flight, so memory stays at a few blocks instead of a copy of the image.
-                let blocks = meta.enumerate_ordered_header_block_indices().map(
-                    |(index_in_header, index)| {
-                        let data = block_bytes(&channels, width as usize, opts.half, index);
-                        (index_in_header, UncompressedBlock { index, data })
-                    },
-                );
-                match writer.parallel_blocks_compressor(&meta) {
-                    Some(mut compressor) => {
-                        for (i, block) in blocks {
-                            compressor.add_block_to_compression_queue(i, block)?;
-                        }
-                    }
-                    // No thread pool, or uncompressed (nothing to do in parallel).
-                    None => {
-                        let mut compressor = writer.sequential_blocks_compressor(&meta);
-                        for (i, block) in blocks {
-                            compressor.compress_block(i, block)?;
-                        }
-                    }
+    let write_error = |detail: String| ImageError::Write {
+        path: shown.clone(),
+        detail,
+    };
+    // Removed on every early return (dropped), and by a signal handler's `remove_all`.
+    let (tmp, file) = Temporary::create(path, "tmp", OpenOptions::new().write(true))
+        .map_err(|e| write_error(e.to_string()))?;
+    let mut out = BufWriter::new(file);
+    exr::block::write(&mut out, smallvec![header], true, |meta, writer| {
+        // Lazily, one block per step: the compressor keeps only a few blocks in flight,
+        // so memory stays at a few blocks instead of a copy of the image.
+        let blocks =
+            meta.enumerate_ordered_header_block_indices()
+                .map(|(index_in_header, index)| {
+                    let data = block_bytes(&channels, width as usize, opts.half, index);
+                    (index_in_header, UncompressedBlock { index, data })
+                });
+        match writer.parallel_blocks_compressor(&meta) {
+            Some(mut compressor) => {
+                for (i, block) in blocks {
+                    compressor.add_block_to_compression_queue(i, block)?;
                 }
-                Ok(())
-            },
-        )
-    });
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(ImageError::Write {
-            path: shown,
-            detail: e.to_string(),
-        });
-    }
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        ImageError::Write {
-            path: shown,
-            detail: e.to_string(),
+            }
+            // No thread pool, or uncompressed (nothing to do in parallel).
+            None => {
+                let mut compressor = writer.sequential_blocks_compressor(&meta);
+                for (i, block) in blocks {
+                    compressor.compress_block(i, block)?;
+                }
+            }
         }
+        Ok(())
     })
+    .map_err(|e| write_error(e.to_string()))?;
+    // Flushed and synced before the rename: a crash leaves the old image or the new one.
+    let file = out
+        .into_inner()
+        .map_err(|e| write_error(e.error().to_string()))?;
+    file.sync_all().map_err(|e| write_error(e.to_string()))?;
+    drop(file);
+    tmp.persist(path).map_err(|e| write_error(e.to_string()))
 }
 
 /// One EXR channel: component `component` of every pixel of a layer.
@@ -298,15 +293,6 @@ fn block_bytes(
         }
     }
     data
-}
-
-fn temp_sibling(path: &Path) -> PathBuf {
-    let mut name = path
-        .file_name()
-        .map(|n| n.to_os_string())
-        .unwrap_or_default();
-    name.push(format!(".tmp-{}", std::process::id()));
-    path.with_file_name(name)
 }
 
 /// An EXR file read back: every channel as f32 and the string attributes.

@@ -4,6 +4,8 @@
 //! any LPE can then be evaluated from the log, exactly, without re-rendering.
 //!
 //! Modules, in dependency order:
+//! - [`tempfile`]: the temporary files every output (log, index, EXR) is written under
+//!   before its rename, and their clean-up on a signal;
 //! - [`event`]: the shared vocabulary (events, scattering types, labels, alphabets);
 //! - [`lpe`]: parse, compile to DFAs, boolean operations, presets, a reference matcher;
 //! - [`log`]: the path-log format (writer and reader), knows nothing of LPEs;
@@ -24,5 +26,6 @@ pub mod event;
 pub mod image;
 pub mod log;
 pub mod lpe;
+pub mod tempfile;
 #[cfg(feature = "trace")]
 pub mod trace;

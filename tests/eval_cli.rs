@@ -1104,3 +1104,39 @@ fn every_command_prints_json_when_its_log_cannot_be_opened() {
         }
     }
 }
+
+/// Output names of 250 bytes are valid, though `<name>.tmp-<pid>-<n>` would pass the
+/// 255-byte limit: the log (245 bytes, written through the writer), its index `LOG.pidx`
+/// (250 bytes, `pathlog index`) and the EXR (250 bytes, `pathlog eval`) are all written,
+/// and no temporary file is left.
+#[test]
+fn outputs_with_250_byte_names_are_written() {
+    let dir = TempDir::new("cli-long-names");
+    let log_name = format!("{}.plog", "g".repeat(240));
+    let index_name = format!("{log_name}.pidx");
+    let exr_name = format!("{}.exr", "e".repeat(246));
+    assert_eq!((index_name.len(), exr_name.len()), (250, 250));
+    let log = dir.path(&log_name);
+    tiny_log(&log);
+    let o = pathlog(&["index", s(&log)]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let out = dir.path(&exr_name);
+    let o = pathlog(&["eval", s(&log), "--preset", "gi", "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let img = read_exr(&out).unwrap();
+    assert_eq!((img.width, img.height), (2, 1));
+    assert_eq!(img.channels["gi.R"], [0.0, 0.5]);
+    let mut want = vec![log_name, index_name, exr_name];
+    want.sort();
+    assert_eq!(file_names(&dir.0), want);
+}
+
+/// The file names in `dir`, sorted.
+fn file_names(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}

@@ -965,6 +965,81 @@ fn a_cancelled_finish_leaves_nothing() {
     assert_eq!(dir.names(), Vec::<String>::new());
 }
 
+/// Temporaries left by a crashed run that had this process's pid (pid 1 in a container)
+/// under the names the writer would pick first: `create` and `finish` take the next free
+/// names, the log is complete, and the stale files are left as they were (they might be
+/// another live process's, in another container sharing the folder).
+#[test]
+fn stale_temporaries_of_the_same_pid_do_not_stop_create_or_finish() {
+    let dir = TempDir::new("stale");
+    let path = dir.path("frame.plog");
+    let pid = std::process::id();
+    let stale_spill = dir.path(&format!("frame.plog.spill-{pid}-0"));
+    let stale_tmp = dir.path(&format!("frame.plog.tmp-{pid}-0"));
+    std::fs::write(&stale_spill, b"stale spill of a crashed run").unwrap();
+    std::fs::write(&stale_tmp, b"stale log of a crashed run").unwrap();
+    let writer =
+        LogWriter::create(&path, info(8, 2), &test_alphabet(), Default::default()).unwrap();
+    let spill = format!("frame.plog.spill-{pid}-1");
+    assert!(dir.names().contains(&spill), "{:?}", dir.names());
+    writer.submit(one_block(&writer, 0..8)).unwrap();
+    writer.submit(one_block(&writer, 8..16)).unwrap();
+    let summary = writer.finish().unwrap();
+    assert_eq!(summary.path, path);
+    assert_eq!(parse_log(&path).header.counts.pixels, 16);
+    let mut want = vec![
+        "frame.plog".to_string(),
+        format!("frame.plog.spill-{pid}-0"),
+        format!("frame.plog.tmp-{pid}-0"),
+    ];
+    want.sort();
+    assert_eq!(
+        dir.names(),
+        want,
+        "only the stale files remain beside the log"
+    );
+    assert_eq!(
+        std::fs::read(&stale_spill).unwrap(),
+        b"stale spill of a crashed run"
+    );
+    assert_eq!(
+        std::fs::read(&stale_tmp).unwrap(),
+        b"stale log of a crashed run"
+    );
+    // A writer dropped unfinished removes its own files only.
+    let writer =
+        LogWriter::create(&path, info(8, 2), &test_alphabet(), Default::default()).unwrap();
+    writer.submit(one_block(&writer, 0..8)).unwrap();
+    drop(writer);
+    assert_eq!(dir.names(), want);
+}
+
+/// A log name of 250 bytes is valid, though `<name>.spill-<pid>-<n>` and
+/// `<name>.tmp-<pid>-<n>` would pass the 255-byte limit: the temporaries get shorter names
+/// in the same folder, and the log is written under its own name.
+#[test]
+fn a_250_byte_log_name_gets_temporaries_that_fit() {
+    let dir = TempDir::new("long-name");
+    let name = format!("{}.plog", "l".repeat(245));
+    assert_eq!(name.len(), 250);
+    let path = dir.path(&name);
+    let writer =
+        LogWriter::create(&path, info(8, 2), &test_alphabet(), Default::default()).unwrap();
+    let names = dir.names();
+    assert_eq!(names.len(), 1, "{names:?}");
+    let spill = &names[0];
+    assert!(spill.len() <= 255, "{spill}");
+    assert!(
+        spill.starts_with(&"l".repeat(200)) && spill.contains("~.spill-"),
+        "{spill}"
+    );
+    writer.submit(one_block(&writer, 0..16)).unwrap();
+    let summary = writer.finish().unwrap();
+    assert_eq!(summary.path, path);
+    assert_eq!(dir.names(), [name], "no temporary file remains");
+    assert_eq!(parse_log(&path).header.counts.pixels, 16);
+}
+
 /// 200 blocks: each submit appends to the spill file (the writer keeps only a few numbers
 /// per block), and the final file holds all 200.
 #[test]

@@ -235,21 +235,15 @@ fn build_log_index(log: &std::path::Path) -> Result<IndexJson, Failure> {
 }
 
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
-/// The log being written, for the second signal's clean-up.
-static LOG_PATH: std::sync::Mutex<Option<PathBuf>> = std::sync::Mutex::new(None);
 
 /// Ctrl-C (or SIGTERM, SIGHUP) stops the render at the next tile, or its log's finish at the
-/// next block, and removes the partial log. A second one exits at once, removing the
-/// temporary files first (nothing is ever under the log's name before it is complete).
-fn install_ctrlc(log: Option<&Path>) {
-    *LOG_PATH.lock().unwrap_or_else(|e| e.into_inner()) = log.map(Path::to_path_buf);
+/// next block, and removes the partial log. A second one exits at once (status 130), after
+/// removing every temporary file of the process (the log's, its spill file, an index's or
+/// EXR's being written: nothing is ever under a final name before it is complete).
+fn install_ctrlc() {
     let _ = ctrlc::set_handler(|| {
         if INTERRUPTED.swap(true, Ordering::SeqCst) {
-            if let Ok(g) = LOG_PATH.try_lock()
-                && let Some(p) = g.as_deref()
-            {
-                pathlog::log::writer::remove_temporaries(p);
-            }
+            let _closed = pathlog::tempfile::remove_all();
             std::process::exit(130);
         }
     });
@@ -526,7 +520,7 @@ pub fn render_scene(a: &RenderArgs) -> Result<Rendered, Failure> {
         log: a.out.clone().map(|p| (p, writer_options)),
         info,
     };
-    install_ctrlc(a.out.as_deref());
+    install_ctrlc();
     let total = u64::from(width) * u64::from(height) * u64::from(range.1 - range.0);
     let bar = progress_bar(total, a.json);
     let out = render(

@@ -20,7 +20,7 @@
 //! of §4, samples mode: the `u32` column holds how many log entries a record sums), the block
 //! index section and the log's footer layout.
 
-use std::fs::{self, OpenOptions};
+use std::fs::OpenOptions;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
@@ -38,6 +38,7 @@ use crate::log::format::{
 use crate::log::reader::{LogReader, decode_index, decode_limited, map_file, read_section};
 use crate::log::trie::PathTrie;
 use crate::log::writer::Out;
+use crate::tempfile::Temporary;
 
 /// The first 8 bytes of an index file.
 pub const INDEX_MAGIC: [u8; 8] = *b"PLOGIDX\0";
@@ -316,16 +317,9 @@ fn index_pixels(view: &BlockView<'_>, keys: &IndexKeys) -> (Vec<PixelData>, [u64
     (out, counts)
 }
 
-/// Where `build_index` writes the index `path` before renaming it: `<path>.tmp-<pid>`.
-pub(crate) fn temporary_path(path: &Path, pid: u32) -> PathBuf {
-    let mut tmp = path.as_os_str().to_os_string();
-    tmp.push(format!(".tmp-{pid}"));
-    PathBuf::from(tmp)
-}
-
 /// Builds the index of `reader`'s log at prefix depth `depth` and writes it to `path`
-/// (under a temporary name, fsynced, then renamed). `progress` is called with the number of
-/// log blocks done.
+/// (under a temporary name, see [`crate::tempfile`], fsynced, then renamed). `progress` is
+/// called with the number of log blocks done.
 ///
 /// # Errors
 /// A log block that fails to decode (naming it), I/O errors, a depth above [`MAX_DEPTH`], a
@@ -350,28 +344,14 @@ pub fn build_index(
     }
     let keys = IndexKeys::new(reader.trie(), depth);
     let n_keys = keys.len() as u32;
-    let tmp = temporary_path(path, std::process::id());
-    let tmp_shown = tmp.display().to_string();
-    let file = OpenOptions::new()
-        .write(true)
-        .create(true)
-        .truncate(true)
-        .open(&tmp)
-        .map_err(|e| LogError::io(&e, 0).with_path(tmp_shown.clone()))?;
-    // Removes the temporary file on every early return.
-    struct Cleanup<'a>(&'a Path, bool);
-    impl Drop for Cleanup<'_> {
-        fn drop(&mut self) {
-            if self.1 {
-                let _ = fs::remove_file(self.0);
-            }
-        }
-    }
-    let mut cleanup = Cleanup(&tmp, true);
+    // Removed on every early return (dropped), and by a signal handler's `remove_all`.
+    let (tmp, file) = Temporary::create(path, "tmp", OpenOptions::new().write(true))
+        .map_err(|e| LogError::io(&e, 0).with_path(shown.clone()))?;
+    let tmp_shown = tmp.path().display().to_string();
     let mut out = Out {
         w: BufWriter::with_capacity(1 << 20, file),
         pos: 0,
-        path: &tmp,
+        path: tmp.path(),
     };
     let mut preamble = [0u8; PREAMBLE_LEN];
     preamble[0..8].copy_from_slice(&INDEX_MAGIC);
@@ -484,8 +464,8 @@ pub fn build_index(
     file.sync_all()
         .map_err(|e| LogError::io(&e, pos).with_path(tmp_shown.clone()))?;
     drop(file);
-    fs::rename(&tmp, path).map_err(|e| LogError::io(&e, 0).with_path(shown))?;
-    cleanup.1 = false;
+    tmp.persist(path)
+        .map_err(|e| LogError::io(&e, 0).with_path(shown))?;
     Ok(IndexSummary {
         path: path.to_path_buf(),
         header,

@@ -46,7 +46,8 @@
 //!   blocks of equal pixel count as there were tiles.
 //! - **Atomic finish.** Nothing is created under the log's final name until `finish` has
 //!   written the whole file under a temporary name in the same folder
-//!   (`<log>.tmp-<pid>-<n>`), fsynced it and renamed it. A crash at any point leaves at most
+//!   (`<log>.tmp-<pid>-<n>`, see [`crate::tempfile`]: a name left by a crashed run is skipped,
+//!   a name too long is cut), fsynced it and renamed it. A crash at any point leaves at most
 //!   temporary files, never a file under the final name that claims to be complete.
 //! - **Deterministic bytes.** The finished trie is numbered in depth-first preorder (children
 //!   by event), every pixel's entries are sorted by final node id (entries equal in node and
@@ -132,7 +133,7 @@
 use std::borrow::Cow;
 use std::cmp::Reverse;
 use std::collections::{BTreeMap, BinaryHeap};
-use std::fs::{self, File, OpenOptions};
+use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::ops::Range;
 use std::path::{Path, PathBuf};
@@ -156,6 +157,7 @@ use crate::log::format::{
 #[cfg(doc)]
 use crate::log::trie::LocalTrie;
 use crate::log::trie::{FinishedTrie, NodeId, TrieBuilder};
+use crate::tempfile::Temporary;
 
 /// zstd level of the trie section: level 3 makes it only ~0.3 % smaller than level 1 and
 /// takes ~25 % longer (a 4.2 MB trie of a 128² cbox render at unbounded depth).
@@ -173,9 +175,6 @@ fn compress_frames(raw: &[u8], level: i32) -> std::io::Result<Vec<u8>> {
         .collect::<Result<_, _>>()?;
     Ok(frames.concat())
 }
-
-/// Distinguishes the temporary files of several writers in one process.
-static WRITER_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 /// How a log is written. The default is aggregated mode, exact f32 colours, zstd level 1
 /// blocks, and keeping non-finite and negative values (they are counted either way).
@@ -291,7 +290,8 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 pub struct LogWriter {
     final_path: PathBuf,
     spill_path: PathBuf,
-    tmp_path: PathBuf,
+    /// The spill file's name, removed when the spill is read (or the writer dropped).
+    spill_temp: Temporary,
     info: RenderInfo,
     alphabet: Alphabet,
     opts: WriterOptions,
@@ -753,47 +753,6 @@ impl Stream<'_> {
     }
 }
 
-/// What follows the log's file name in the name of a writer's temporary file of `kind`
-/// (`tmp`, `spill`) in process `pid`, before the writer's number.
-fn temporary_infix(kind: &str, pid: u32) -> String {
-    format!(".{kind}-{pid}-")
-}
-
-/// Removes this process's temporary files of the log `path`: its writers' `<log>.tmp-<pid>-n`
-/// and `<log>.spill-<pid>-n` and its index's `<log>.pidx.tmp-<pid>`. For a signal handler
-/// that exits at once, when no writer can clean up after itself.
-pub fn remove_temporaries(path: &Path) {
-    let pid = std::process::id();
-    let Some(name) = path.file_name() else {
-        return;
-    };
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let name = name.to_string_lossy();
-    let ours = [
-        format!("{name}{}", temporary_infix("tmp", pid)),
-        format!("{name}{}", temporary_infix("spill", pid)),
-    ];
-    let _ = fs::remove_file(crate::log::index::temporary_path(
-        &crate::log::index::sidecar_path(path),
-        pid,
-    ));
-    let Ok(entries) = fs::read_dir(dir) else {
-        return;
-    };
-    for e in entries.flatten() {
-        let f = e.file_name();
-        if ours
-            .iter()
-            .any(|p| f.to_string_lossy().starts_with(p.as_str()))
-        {
-            let _ = fs::remove_file(e.path());
-        }
-    }
-}
-
 /// Final blocks encoded but not yet written hold at most about this many entries per worker
 /// thread, so memory stays bounded whatever the log's size.
 const BATCH_ENTRIES_PER_THREAD: u64 = 1 << 20;
@@ -803,7 +762,8 @@ impl LogWriter {
     ///
     /// Checks `info` (a non-empty image of fewer than 2^32 pixels, `sample_range.0 <=
     /// sample_range.1`, a non-empty crop window inside the image) and the zstd level, and
-    /// creates the spill file `<path>.spill-<pid>-<n>` in `path`'s folder, which must exist.
+    /// creates the spill file `<path>.spill-<pid>-<n>` in `path`'s folder, which must exist
+    /// (named as [`crate::tempfile`] names it: the first `n` free).
     /// Nothing is created under `path` itself until [`finish`](LogWriter::finish). The
     /// alphabet is copied: its tables, in id order, become the log's label tables, and every
     /// event in the trie must fit them.
@@ -849,26 +809,18 @@ impl LogWriter {
         if path.is_dir() {
             return Err(LogError::usage("the log's path is a folder").with_path(shown));
         }
-        let n = WRITER_COUNTER.fetch_add(1, Ordering::Relaxed);
-        let pid = std::process::id();
-        let sibling = |kind: &str| {
-            let mut name = file_name.to_os_string();
-            name.push(format!("{}{n}", temporary_infix(kind, pid)));
-            dir.join(name)
-        };
-        let spill_path = sibling("spill");
-        let tmp_path = sibling("tmp");
-        let file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create_new(true)
-            .open(&spill_path)
-            .map_err(|e| LogError::io(&e, 0).with_path(spill_path.display().to_string()))?;
+        let (spill_temp, file) = Temporary::create(
+            &dir.join(file_name),
+            "spill",
+            OpenOptions::new().read(true).write(true),
+        )
+        .map_err(|e| LogError::io(&e, 0).with_path(shown.clone()))?;
+        let spill_path = spill_temp.path().to_path_buf();
         let n_pixels = u64::from(info.width) * u64::from(info.height);
         Ok(LogWriter {
             final_path: path.to_path_buf(),
             spill_path,
-            tmp_path,
+            spill_temp,
             info,
             alphabet: alphabet.clone(),
             opts,
@@ -1199,19 +1151,18 @@ impl LogWriter {
             counts,
         };
 
-        // (2) The final file, under its temporary name.
-        let tmp_shown = self.tmp_path.display().to_string();
-        let file = OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(&self.tmp_path)
-            .map_err(|e| LogError::io(&e, 0).with_path(tmp_shown.clone()))?;
+        // (2) The final file, under its temporary name (removed on every early return).
+        let (tmp, file) =
+            Temporary::create(&self.final_path, "tmp", OpenOptions::new().write(true)).map_err(
+                |e| LogError::io(&e, 0).with_path(self.final_path.display().to_string()),
+            )?;
+        let tmp_shown = tmp.path().display().to_string();
         let mut out = Out {
             // Small: a block (larger than this) goes from its encoded buffer to the file
             // directly instead of through a copy; frames and padding are buffered.
             w: BufWriter::with_capacity(1 << 16, file),
             pos: 0,
-            path: &self.tmp_path,
+            path: tmp.path(),
         };
         let mut preamble = [0u8; 16];
         preamble[0..8].copy_from_slice(&MAGIC);
@@ -1392,7 +1343,7 @@ impl LogWriter {
         // The spill is read: removed now, and its memory released (the map and the file's
         // cached pages: ~1.5 ms for 17 MB on Linux) on a thread of its own while the log is
         // synced and renamed. If no thread can be started, it is released here.
-        let _ = fs::remove_file(&self.spill_path);
+        let _ = self.spill_temp.remove();
         let release = std::thread::Builder::new()
             .name("pathlog-spill-release".into())
             .spawn(move || {
@@ -1429,24 +1380,14 @@ impl LogWriter {
         file.sync_all()
             .map_err(|e| LogError::io(&e, pos).with_path(tmp_shown.clone()))?;
         drop(file);
-        fs::rename(&self.tmp_path, &self.final_path)
+        // The rename, then the folder's fsync that makes it durable.
+        tmp.persist(&self.final_path)
             .map_err(|e| LogError::io(&e, 0).with_path(self.final_path.display().to_string()))?;
-        if let Some(dir) = self.final_path.parent() {
-            let dir = if dir.as_os_str().is_empty() {
-                Path::new(".")
-            } else {
-                dir
-            };
-            // Makes the rename durable; not possible on every platform (e.g. Windows).
-            if let Ok(d) = File::open(dir) {
-                let _ = d.sync_all();
-            }
-        }
         if let Ok(t) = release {
             let _ = t.join();
         }
         // Where an open file cannot be removed (Windows), it can be now.
-        let _ = fs::remove_file(&self.spill_path);
+        let _ = self.spill_temp.remove();
         let end = Instant::now();
         Ok(LogSummary {
             path: self.final_path.clone(),
@@ -1494,9 +1435,9 @@ impl Drop for LogWriter {
         if self.finished {
             return;
         }
-        // Close the spill before removing it (required on some platforms).
+        // Close the spill before removing it (required on some platforms); the final
+        // file's temporary, if any, was removed when `finish` returned.
         lock(&self.spill).file = None;
-        let _ = fs::remove_file(&self.spill_path);
-        let _ = fs::remove_file(&self.tmp_path);
+        let _ = self.spill_temp.remove();
     }
 }
