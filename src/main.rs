@@ -280,8 +280,14 @@ fn main() -> ExitCode {
         Command::Presets(a) => run_presets(a),
         Command::Info(a) => run_info(a),
         Command::Verify(a) => run_verify(a),
-        Command::Eval(a) => cli::eval::run_eval(a),
-        Command::Index(a) => cli::index::run_index(a),
+        Command::Eval(a) => {
+            cli::exit_on_interrupt();
+            cli::eval::run_eval(a)
+        }
+        Command::Index(a) => {
+            cli::exit_on_interrupt();
+            cli::index::run_index(a)
+        }
         Command::Explain(a) => cli::eval::run_explain(a),
         Command::Strings(a) => cli::eval::run_strings(a),
         #[cfg(feature = "trace")]

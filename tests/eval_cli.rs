@@ -1140,3 +1140,163 @@ fn file_names(dir: &Path) -> Vec<String> {
     v.sort();
     v
 }
+
+/// A `width × height` log with one entry per pixel (one of a few paths, a pseudo-random
+/// colour, so the EXR does not compress to nothing), one block per row, written straight
+/// through the writer (fast for large logs).
+fn wide_log(path: &Path, width: u32, height: u32) {
+    use pathlog::event::{Alphabet, EventString};
+    use pathlog::log::{LogWriter, PixelId, RenderInfo, WriterOptions};
+    let mut alphabet = Alphabet::new();
+    let paths: Vec<_> = [
+        "C<RD'floor'><L'key'>",
+        "C<RD'wall'><RG'floor'><L'fill'>",
+        "C<RG'box'>B",
+        "C<RD'floor'><RD'wall'><L'key'>",
+    ]
+    .iter()
+    .map(|p| EventString::parse(p, &mut alphabet).unwrap().0)
+    .collect();
+    let info = RenderInfo {
+        width,
+        height,
+        spp: 1,
+        sample_range: (0, 1),
+        scene_path: "hand-made".into(),
+        software: "pathlog eval tests".into(),
+        ..RenderInfo::default()
+    };
+    let w = LogWriter::create(path, info, &alphabet, WriterOptions::default()).unwrap();
+    let nodes: Vec<_> = paths.iter().map(|p| w.trie().path(p)).collect();
+    for y in 0..height {
+        let mut b = w.new_block();
+        for x in 0..width {
+            let p = PixelId::new(x, y, width);
+            let h = (u64::from(p.0) + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            let v = |k: u32| ((h >> (k * 16)) & 0xFFFF) as f32 / 65536.0;
+            b.add(
+                p,
+                nodes[(h >> 60) as usize % nodes.len()],
+                0,
+                [v(0), v(1), v(2)],
+            );
+            b.add_samples(p, 1);
+        }
+        w.submit(b).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+/// Runs `pathlog ARGS` and, as soon as a temporary file (`*.tmp-*`) appears in `dir` (polled,
+/// no fixed wait), sends it SIGINT with `kill`. `None` if it finished (successfully) before
+/// the signal could stop it, the caller then tries a larger job; else its status and stderr.
+#[cfg(unix)]
+fn interrupt_while_writing(
+    args: &[String],
+    dir: &Path,
+) -> Option<(std::process::ExitStatus, String)> {
+    use std::io::Read;
+    use std::process::Stdio;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pathlog"))
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut pipe = child.stderr.take().unwrap();
+    let err = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = pipe.read_to_string(&mut s);
+        s
+    });
+    let writing = || file_names(dir).iter().any(|n| n.contains(".tmp-"));
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break Some(status);
+        }
+        if writing() {
+            break None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    };
+    let status = match status {
+        Some(s) => s,
+        None => {
+            let sent = Command::new("kill")
+                .args(["-INT", &child.id().to_string()])
+                .status()
+                .unwrap();
+            assert!(sent.success(), "kill -INT failed");
+            child.wait().unwrap()
+        }
+    };
+    let err = err.join().unwrap();
+    let left: Vec<String> = file_names(dir)
+        .into_iter()
+        .filter(|n| n.contains(".tmp-"))
+        .collect();
+    assert!(left.is_empty(), "{status:?} left {left:?}: {err}");
+    if status.success() {
+        return None;
+    }
+    Some((status, err))
+}
+
+/// Ctrl-C while `eval` writes its EXR: the partial file is removed, the previous file under
+/// the output's name is untouched, the exit status is 130.
+#[cfg(unix)]
+#[test]
+fn an_interrupted_eval_leaves_no_partial_file_and_the_old_output() {
+    let dir = TempDir::new("cli-eval-sigint");
+    let log = dir.path("big.plog");
+    let out = dir.path("out.exr");
+    let mut height = 256;
+    for _ in 0..4 {
+        wide_log(&log, 1024, height);
+        std::fs::write(&out, b"the previous output").unwrap();
+        let mut args: Vec<String> = [s(&log), "--compression", "zip", "--out", s(&out)]
+            .iter()
+            .map(|a| a.to_string())
+            .collect();
+        args.insert(0, "eval".into());
+        for i in 0..8 {
+            args.push("--lpe".into());
+            args.push(format!("C.*=l{i}"));
+        }
+        if let Some((status, err)) = interrupt_while_writing(&args, &dir.0) {
+            assert_eq!(status.code(), Some(130), "{status:?}: {err}");
+            assert!(err.contains("interrupted"), "{err}");
+            assert_eq!(std::fs::read(&out).unwrap(), b"the previous output");
+            assert_eq!(file_names(&dir.0), ["big.plog", "out.exr"]);
+            return;
+        }
+        // It finished first: a complete image replaced the old one; try a larger one.
+        assert_eq!(read_exr(&out).unwrap().height, height);
+        height *= 2;
+    }
+    panic!("eval finished before the signal every time (up to 1024 × {height})");
+}
+
+/// Ctrl-C while `index` writes `LOG.pidx`: as for eval.
+#[cfg(unix)]
+#[test]
+fn an_interrupted_index_leaves_no_partial_file_and_the_old_index() {
+    let dir = TempDir::new("cli-index-sigint");
+    let log = dir.path("big.plog");
+    let index = dir.path("big.plog.pidx");
+    let mut height = 512;
+    for _ in 0..4 {
+        wide_log(&log, 1024, height);
+        std::fs::write(&index, b"the previous index").unwrap();
+        let args = vec!["index".to_string(), s(&log).to_string()];
+        if let Some((status, err)) = interrupt_while_writing(&args, &dir.0) {
+            assert_eq!(status.code(), Some(130), "{status:?}: {err}");
+            assert!(err.contains("interrupted"), "{err}");
+            assert_eq!(std::fs::read(&index).unwrap(), b"the previous index");
+            assert_eq!(file_names(&dir.0), ["big.plog", "big.plog.pidx"]);
+            return;
+        }
+        height *= 2;
+    }
+    panic!("index finished before the signal every time (up to 1024 × {height})");
+}

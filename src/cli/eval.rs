@@ -125,7 +125,8 @@ pathlog eval frame.plog --lpe 'C.*L=key' --lights key --half --compression zip -
 pathlog eval --json frame.plog --preset gi --out gi.exr | jq '.logs[0].layers'\n\n\
 An aovs.toml:\n  [[lpe]]\n  preset = \"gi\"\n  [[lpe]]\n  name = \"key_direct\"\n  expr = \"C<RD>L\"\n  lights = [\"key\"]\n\n\
 Exit status: 0 success, 1 a log failed (the others are still written), 2 malformed command \
-line, expression, preset or LPE file."
+line, expression, preset or LPE file, 130 interrupted (Ctrl-C, SIGTERM, SIGHUP: the EXR being \
+written is removed, the file under its name untouched; EXRs already written are kept)."
 )]
 pub struct EvalArgs {
     /// The log files.

@@ -30,7 +30,8 @@ re-rendered or rewritten makes it stale, and eval ignores it with a warning.",
     after_help = "Examples:\n  pathlog index frame.plog\n  pathlog index frames/*.plog --depth 4\n  \
 pathlog index --json frame.plog | jq '.logs[0].ratio_to_log'\n\n\
 Exit status: 0 success, 1 a log failed (the others are still indexed), 2 malformed command \
-line."
+line, 130 interrupted (Ctrl-C, SIGTERM, SIGHUP: the index being written is removed, the file \
+under its name untouched)."
 )]
 pub struct IndexArgs {
     /// The log files.

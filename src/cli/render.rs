@@ -243,8 +243,7 @@ static INTERRUPTED: AtomicBool = AtomicBool::new(false);
 fn install_ctrlc() {
     let _ = ctrlc::set_handler(|| {
         if INTERRUPTED.swap(true, Ordering::SeqCst) {
-            let _closed = pathlog::tempfile::remove_all();
-            std::process::exit(130);
+            super::exit_interrupted();
         }
     });
 }
