@@ -432,8 +432,7 @@ impl LpeSet {
         }
         let enc = low.encoding();
         let mut groups = Vec::new();
-        let all: Vec<usize> = (0..leaf_hirs.len()).collect();
-        build_groups(&leaf_hirs, &all, opts, &mut groups)
+        build_planned_groups(&leaf_hirs, opts, &mut groups)
             .map_err(|(leaf, fail)| fail.into_error(&specs[leaf_owner[leaf]].name, opts))?;
         let set = LpeSet {
             enc,
@@ -669,6 +668,233 @@ fn lint_satisfiable(
                 ),
             });
         }
+    }
+}
+
+/// How much larger than its two parts together a merged group may be. Where leaves share
+/// structure (common prefixes, disjoint first events) the product of their DFAs has about
+/// as many states as the parts together and one DFA walks them all at once; where they
+/// interleave (`C.*'a'.*L` with `C.*'b'.*L`) it grows multiplicatively, costs more memory
+/// and determinising time than the parts, and they stay apart.
+const MERGE_GROWTH: usize = 2;
+
+/// Compiles every leaf alone, then packs leaves into multi-pattern groups, sizing each
+/// merge on the product of the parts' DFAs ([`Plan`]) before anything is determinised: a
+/// group is determinised once, when it is known to fit. (Determinising the whole set and
+/// halving it on failure made compile time superlinear in the number of expressions: each
+/// failed attempt cost as much as a DFA of the whole size limit.) Merging goes pairwise in
+/// rounds, neighbours first, so sizing costs about the total states times the rounds. A
+/// planned group that still fails (the plan leaves out the determiniser's own memory) is
+/// split in halves as before.
+fn build_planned_groups(
+    hirs: &[Hir],
+    opts: &CompileOptions,
+    out: &mut Vec<Group>,
+) -> Result<(), (usize, BuildFail)> {
+    let mut singles: Vec<Option<Group>> = Vec::with_capacity(hirs.len());
+    let mut plans: Vec<Plan> = Vec::with_capacity(hirs.len());
+    for (i, h) in hirs.iter().enumerate() {
+        let dfa = build_dfa(&[h], opts.single_size_limit, opts).map_err(|f| (i, f))?;
+        let start = anchored_start(&dfa);
+        let work = determinize_work(&[h], opts.determinize_work_limit);
+        plans.push(Plan::of_dfa(i, &dfa, start, work));
+        singles.push(Some(Group {
+            dfa,
+            start,
+            leaves: vec![i],
+        }));
+    }
+    // Plans too large to merge with anything are set aside at once.
+    let mut done: Vec<Plan> = Vec::new();
+    // Rounds: each merging one leaf's plan into another at least once per pair that fits;
+    // bounded so that sets whose leaves never fit together stop soon.
+    let max_rounds = 2 * (usize::BITS - hirs.len().leading_zeros()) as usize + 4;
+    let mut idle = 0;
+    for offset in 0..max_rounds {
+        let (big, rest): (Vec<Plan>, Vec<Plan>) = plans
+            .into_iter()
+            .partition(|p| p.table_bytes(p.states()) > opts.group_size_limit);
+        done.extend(big);
+        plans = rest;
+        if plans.len() < 2 {
+            break;
+        }
+        let mut next: Vec<Plan> = Vec::with_capacity(plans.len());
+        let mut merged_any = false;
+        let mut it = plans.into_iter();
+        // Alternate the pairing so that two neighbours that did not fit meet others.
+        if offset % 2 == 1 {
+            next.extend(it.next());
+        }
+        while let Some(a) = it.next() {
+            let Some(b) = it.next() else {
+                next.push(a);
+                break;
+            };
+            match a.merge(&b, opts) {
+                Some(m) => {
+                    merged_any = true;
+                    next.push(m);
+                }
+                None => {
+                    next.push(a);
+                    next.push(b);
+                }
+            }
+        }
+        plans = next;
+        idle = if merged_any { 0 } else { idle + 1 };
+        if idle == 2 {
+            break;
+        }
+    }
+    done.extend(plans);
+    done.sort_by_key(|p| p.leaves[0]);
+    for p in done {
+        if let [leaf] = p.leaves[..] {
+            out.push(singles[leaf].take().expect("each leaf is in one plan"));
+        } else {
+            build_groups(hirs, &p.leaves, opts, out)?;
+        }
+    }
+    Ok(())
+}
+
+/// A planned group: the reachable states of the product of its leaves' DFAs, as a table
+/// over the joint byte classes. The product's states are the states the determinised
+/// union has (each state of a leaf's DFA stands for its NFA states and match patterns; the
+/// union's are disjoint unions of those), so its size is known before the union is built.
+struct Plan {
+    leaves: Vec<usize>,
+    class_of: [u16; 256],
+    classes: usize,
+    /// `state * classes + class` → state; state 0 is the start.
+    next: Vec<u32>,
+    /// The sum of the leaves' [`determinize_work`].
+    work: u64,
+}
+
+impl Plan {
+    /// The reachable states of one leaf's DFA.
+    fn of_dfa(leaf: usize, dfa: &dense::DFA<Vec<u32>>, start: StateID, work: u64) -> Plan {
+        let bc = dfa.byte_classes();
+        let mut class_of = [0u16; 256];
+        let mut reps: Vec<u8> = Vec::new();
+        for b in 0..=255u8 {
+            let c = bc.get(b) as usize;
+            if c == reps.len() {
+                reps.push(b);
+            }
+            class_of[b as usize] = c as u16;
+        }
+        let states = reachable_states(dfa, start);
+        let index: rustc_hash::FxHashMap<StateID, u32> = states
+            .iter()
+            .enumerate()
+            .map(|(i, &s)| (s, i as u32))
+            .collect();
+        let mut next = Vec::with_capacity(states.len() * reps.len());
+        for &s in &states {
+            next.extend(reps.iter().map(|&b| index[&dfa.next_state(s, b)]));
+        }
+        Plan {
+            leaves: vec![leaf],
+            class_of,
+            classes: reps.len(),
+            next,
+            work,
+        }
+    }
+
+    fn states(&self) -> usize {
+        self.next.len() / self.classes
+    }
+
+    /// The dense DFA's table bytes for `states` states over this plan's byte classes (plus
+    /// the end-of-input class, the stride a power of two, a `u32` per transition, and the
+    /// dead and quit states).
+    fn table_bytes(&self, states: usize) -> usize {
+        Self::bytes(states, self.classes)
+    }
+
+    fn bytes(states: usize, classes: usize) -> usize {
+        states
+            .saturating_add(2)
+            .saturating_mul((classes + 1).next_power_of_two())
+            .saturating_mul(4)
+    }
+
+    /// The union of two plans, or `None` when it would exceed the group size limit, the
+    /// work limit, or [`MERGE_GROWTH`] times the parts' states. Costs at most the
+    /// product's states × classes table look-ups, with no NFA work.
+    fn merge(&self, other: &Plan, opts: &CompileOptions) -> Option<Plan> {
+        self.merge_within(other, opts, MERGE_GROWTH)
+    }
+
+    #[cfg(test)]
+    fn merge_unbounded(a: &Plan, b: &Plan, opts: &CompileOptions) -> Plan {
+        a.merge_within(b, opts, usize::MAX)
+            .expect("within the group size limit")
+    }
+
+    fn merge_within(&self, other: &Plan, opts: &CompileOptions, growth: usize) -> Option<Plan> {
+        let work = self.work.saturating_add(other.work);
+        if work > opts.determinize_work_limit {
+            return None;
+        }
+        let mut class_of = [0u16; 256];
+        let mut reps: Vec<(u16, u16)> = Vec::new();
+        let mut keys: rustc_hash::FxHashMap<(u16, u16), u16> = Default::default();
+        for (b, slot) in class_of.iter_mut().enumerate() {
+            let key = (self.class_of[b], other.class_of[b]);
+            let n = keys.len() as u16;
+            *slot = *keys.entry(key).or_insert_with(|| {
+                reps.push(key);
+                n
+            });
+        }
+        let classes = reps.len();
+        let stride_bytes = (classes + 1).next_power_of_two() * 4;
+        let max_states = (self.states() + other.states())
+            .saturating_mul(growth)
+            .min((opts.group_size_limit / stride_bytes).saturating_sub(2));
+        let mut index: rustc_hash::FxHashMap<(u32, u32), u32> = Default::default();
+        let mut order: Vec<(u32, u32)> = vec![(0, 0)];
+        index.insert((0, 0), 0);
+        let mut next: Vec<u32> = Vec::new();
+        let mut k = 0;
+        while k < order.len() {
+            let (x, y) = order[k];
+            k += 1;
+            for &(cx, cy) in &reps {
+                let key = (
+                    self.next[x as usize * self.classes + cx as usize],
+                    other.next[y as usize * other.classes + cy as usize],
+                );
+                let id = match index.get(&key) {
+                    Some(&id) => id,
+                    None => {
+                        if order.len() >= max_states {
+                            return None;
+                        }
+                        let id = order.len() as u32;
+                        index.insert(key, id);
+                        order.push(key);
+                        id
+                    }
+                };
+                next.push(id);
+            }
+        }
+        let mut leaves = self.leaves.clone();
+        leaves.extend_from_slice(&other.leaves);
+        Some(Plan {
+            leaves,
+            class_of,
+            classes,
+            next,
+            work,
+        })
     }
 }
 
@@ -1423,5 +1649,194 @@ mod limit_tests {
         )
         .unwrap_err();
         assert!(matches!(err, CompileError::TooLarge { .. }), "{err}");
+    }
+}
+
+#[cfg(test)]
+mod grouping_tests {
+    use super::*;
+    use crate::event::EventString;
+    use crate::lpe::parse::parse;
+
+    /// A mix like the random sets that made compile time superlinear: labels, counts, sets,
+    /// `.*` and the boolean operations (`tools/random_lpes.py` writes such files).
+    const EXPRS: &[&str] = &[
+        "C<RD'i0'>L",
+        "C<RD'i1'>.*L",
+        "C.*'i2'.*L",
+        "C.*'i3'.*L",
+        "C.*'i4'.*[LB]",
+        "C<RG>{2}L",
+        "C[<RD> <TS>]+B",
+        "C.{3}L",
+        "C.*<RD'i0'>.{2}L",
+        "(C.*L)-(C<RD'i1'>.*L)",
+        "(C.*'i0'.*L)&(C.*'i3'.*L)",
+        "^(C<RD>.*L)",
+        "(C.*B)|(C<RG'i1'>L)",
+        "C<RD'i5'>?<TS'i2'>*L",
+        "C.*'i1'{2}.*L",
+        "(C.*L)&^(C.*'i2'.*L)",
+        "C.[^'i0' 'i1']+L",
+        "C<.G>.*<RD'i3'>B",
+        "C<RD>*<RG>*L",
+        "C.'i4'.*L",
+        "C.*<TS>.*<TS>.*L",
+        "C<RD'i0'>{1,3}[LB]",
+        "C.*<RG'i1'>{2}L",
+        "C<R>.<T>.L",
+        "C.?.?.?B",
+        "C.*'i5'L",
+        "C.*'i2'.'i3'L",
+        "C<RD'i2'><RD'i3'>L",
+        "C<RG'i4'>B",
+        "C<TS'i5'>+<L'key'>",
+    ];
+
+    fn setup() -> (Alphabet, Vec<EventString>) {
+        let mut a = Alphabet::new();
+        for i in 0..6 {
+            a.objects.intern(&format!("i{i}"));
+        }
+        a.lights.intern("key");
+        let middles = [
+            "<RD'i0'>", "<RG'i1'>", "<TS'i2'>", "<RD'i3'>", "<RG'i4'>", "<TD'i5'>",
+        ];
+        // Every path of up to four scattering events over `middles`, ending in L or B.
+        let mut bodies = vec![String::new()];
+        let mut all = bodies.clone();
+        for _ in 0..4 {
+            bodies = bodies
+                .iter()
+                .flat_map(|b| middles.iter().map(move |m| format!("{b}{m}")))
+                .collect();
+            all.extend(bodies.iter().cloned());
+        }
+        let paths = all
+            .iter()
+            .flat_map(|b| [format!("C{b}<L'key'>"), format!("C{b}B")])
+            .map(|p| EventString::parse(&p, &mut a).unwrap())
+            .collect();
+        (a, paths)
+    }
+
+    fn spec(text: &str) -> LpeSpec {
+        LpeSpec {
+            name: text.into(),
+            expr: parse(text, crate::lpe::Dialect::VRay).unwrap().expr,
+            lights: None,
+        }
+    }
+
+    /// All expressions in one set give every expression's answer alone, on every path of
+    /// up to four events, and the set does share DFAs between leaves.
+    #[test]
+    fn one_set_agrees_with_one_by_one() {
+        let (a, paths) = setup();
+        let specs: Vec<LpeSpec> = EXPRS.iter().map(|e| spec(e)).collect();
+        let opts = CompileOptions::default();
+        let set = LpeSet::compile(&specs, &a, &opts).unwrap().set;
+        let singles: Vec<LpeSet> = specs
+            .iter()
+            .map(|s| {
+                LpeSet::compile(std::slice::from_ref(s), &a, &opts)
+                    .unwrap()
+                    .set
+            })
+            .collect();
+        assert!(
+            set.groups.len() < set.pattern_count() && set.groups.iter().any(|g| g.leaves.len() > 2),
+            "expected shared DFAs: {} DFAs for {} leaves",
+            set.groups.len(),
+            set.pattern_count()
+        );
+        let mut in_group = vec![0; set.pattern_count()];
+        for g in &set.groups {
+            for &l in &g.leaves {
+                in_group[l] += 1;
+            }
+        }
+        assert!(in_group.iter().all(|&n| n == 1), "{in_group:?}");
+        let mut matched = vec![0usize; specs.len()];
+        for p in &paths {
+            let bits = set.matches(p.events());
+            for (i, single) in singles.iter().enumerate() {
+                assert_eq!(
+                    bits[i],
+                    single.matches(p.events())[0],
+                    "{} on {}",
+                    EXPRS[i],
+                    p.display(&a)
+                );
+                matched[i] += usize::from(bits[i]);
+            }
+        }
+        // The paths exercise the expressions: most match something, none matches all.
+        assert!(matched.iter().filter(|&&n| n > 0).count() > EXPRS.len() * 3 / 4);
+        assert!(matched.iter().all(|&n| n < paths.len()), "{matched:?}");
+    }
+
+    /// The plan of a merge has exactly the states of the DFA determinised from the union.
+    #[test]
+    fn a_plan_counts_the_states_of_the_union() {
+        let (a, _) = setup();
+        let opts = CompileOptions::default();
+        let mut low = Lowerer::new(&a);
+        let hirs: Vec<Hir> = EXPRS
+            .iter()
+            .filter_map(|e| match spec(e).expr {
+                PathExpr::Path(r) => Some(low.lower_path(&r).unwrap()),
+                _ => None,
+            })
+            .collect();
+        let plan_of = |i: usize| {
+            let dfa = build_dfa(&[&hirs[i]], opts.single_size_limit, &opts)
+                .ok()
+                .unwrap();
+            let start = anchored_start(&dfa);
+            Plan::of_dfa(i, &dfa, start, 0)
+        };
+        let big = CompileOptions {
+            group_size_limit: 64 << 20,
+            ..CompileOptions::default()
+        };
+        for w in [2, 3, 5] {
+            for first in (0..hirs.len()).step_by(w) {
+                let ids: Vec<usize> = (first..(first + w).min(hirs.len())).collect();
+                let mut plan = plan_of(ids[0]);
+                for &i in &ids[1..] {
+                    plan = Plan::merge_unbounded(&plan, &plan_of(i), &big);
+                }
+                let refs: Vec<&Hir> = ids.iter().map(|&i| &hirs[i]).collect();
+                let dfa = build_dfa(&refs, big.group_size_limit, &big).ok().unwrap();
+                let states = reachable_states(&dfa, anchored_start(&dfa)).len();
+                assert_eq!(plan.states(), states, "leaves {ids:?}");
+                assert!(Plan::bytes(states, plan.classes) >= dfa.memory_usage() / 2);
+            }
+        }
+    }
+
+    /// Leaves that interleave (`C.*'i'.*L`) grow multiplicatively together and are kept in
+    /// several DFAs at the default limits; the answers stay exact.
+    #[test]
+    fn interleaving_leaves_stay_apart() {
+        let (a, paths) = setup();
+        let texts: Vec<String> = (0..6).map(|i| format!("C.*'i{i}'.*L")).collect();
+        let specs: Vec<LpeSpec> = texts.iter().map(|e| spec(e)).collect();
+        let set = LpeSet::compile(&specs, &a, &CompileOptions::default())
+            .unwrap()
+            .set;
+        assert!(set.groups.len() > 1, "one DFA for {texts:?}");
+        for p in &paths {
+            let bits = set.matches(p.events());
+            let text = p.display(&a).to_string();
+            for (i, t) in texts.iter().enumerate() {
+                assert_eq!(
+                    bits[i],
+                    text.contains(&format!("'i{i}'")) && text.ends_with("L'key'>"),
+                    "{t} on {text}"
+                );
+            }
+        }
     }
 }
