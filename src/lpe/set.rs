@@ -4,9 +4,9 @@
 //! expressions are deduplicated and compiled together into as few dense DFAs as the size
 //! limits allow (`MatchKind::All`, anchored at the start, `$` at the end of each pattern),
 //! so one walk over an event string yields every leaf that matches; the boolean operations
-//! then combine leaf bits exactly. When a group of leaves exceeds the size limit it is split
-//! in halves and retried; a single leaf over the (larger) single-expression limit is an error
-//! naming its expression.
+//! then combine leaf bits exactly. Each leaf is compiled alone first (one over the larger
+//! single-expression limit is an error naming its expression); groups are then planned on
+//! the product of their leaves' DFAs and determinised once (see `build_planned_groups`).
 //!
 //! Light select is applied last: a path ending in `L` counts only if its light is in the
 //! expression's light set; paths ending in `O` or `B` are never filtered.
