@@ -236,6 +236,23 @@ fn a_degenerate_camera_transform_is_an_error_at_the_sensor() {
         assert_eq!(e.line, desc.sensor.at.line, "{e}");
         assert!(e.message.contains("sensor: to_world is degenerate"), "{e}");
     }
+    // Scales are refused as Mitsuba refuses them; a mirror and a rotation are not scales.
+    for m in [
+        glam::Mat4::from_scale(Vec3::splat(2.0)),
+        glam::Mat4::from_scale(Vec3::new(1.0, 1.0, 3.0)),
+    ] {
+        desc.sensor.to_world = m;
+        let e = World::build(&desc, 8, 8).err().expect("refused");
+        assert_eq!(e.line, desc.sensor.at.line, "{e}");
+        assert!(e.message.contains("sensor: to_world scales"), "{e}");
+    }
+    for m in [
+        glam::Mat4::from_scale(Vec3::new(-1.0, 1.0, 1.0)),
+        glam::Mat4::from_rotation_y(0.7) * glam::Mat4::from_translation(Vec3::splat(3.0)),
+    ] {
+        desc.sensor.to_world = m;
+        assert!(World::build(&desc, 8, 8).is_ok());
+    }
 }
 
 #[test]

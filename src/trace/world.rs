@@ -268,6 +268,27 @@ impl World {
                 ),
             });
         }
+        // Mitsuba refuses scale factors in a camera's to_world (a mirror is allowed); a
+        // uniform scale changed nothing here and a non-uniform one distorted the image.
+        let stretch = [m.x_axis, m.y_axis, m.z_axis]
+            .map(|c| c.length())
+            .into_iter()
+            .fold(0.0f32, |worst, len| worst.max((len - 1.0).abs()));
+        if stretch > 1e-3 {
+            return Err(SceneError {
+                file: desc.sensor.at.file.clone(),
+                line: desc.sensor.at.line,
+                column: desc.sensor.at.column,
+                message: format!(
+                    "sensor: to_world scales (its axes have lengths {:.4}, {:.4}, {:.4}); as \
+                     in Mitsuba, a camera's transform may rotate, translate and mirror, not \
+                     scale: set the image's size with the film and the view with fov",
+                    m.x_axis.length(),
+                    m.y_axis.length(),
+                    m.z_axis.length()
+                ),
+            });
+        }
         Ok(World {
             camera: Camera::new(desc, width, height),
             geometry,
