@@ -214,7 +214,7 @@ pub fn write_exr(
         detail,
     };
     // Removed on every early return (dropped), and by a signal handler's `remove_all`.
-    let (tmp, file) = Temporary::create(path, "tmp", OpenOptions::new().write(true))
+    let (tmp, file) = Temporary::create(path, "tmp", OpenOptions::new().read(true).write(true))
         .map_err(|e| write_error(e.to_string()))?;
     let mut out = BufWriter::new(file);
     exr::block::write(&mut out, smallvec![header], true, |meta, writer| {
@@ -244,12 +244,74 @@ pub fn write_exr(
     })
     .map_err(|e| write_error(e.to_string()))?;
     // Flushed and synced before the rename: a crash leaves the old image or the new one.
-    let file = out
+    let mut file = out
         .into_inner()
         .map_err(|e| write_error(e.error().to_string()))?;
+    sort_header_attributes(&mut file, attributes).map_err(|e| write_error(e.to_string()))?;
     file.sync_all().map_err(|e| write_error(e.to_string()))?;
     drop(file);
     tmp.persist(path).map_err(|e| write_error(e.to_string()))
+}
+
+/// Puts the string attributes of `attributes` into name order in the header of the
+/// single-part EXR `file` just written, so the same image is the same bytes on every run:
+/// exr writes them in the order of a `HashMap` (random per process), after its own
+/// attributes. The header keeps its length (the attributes trade places), so the offset
+/// table after it stays valid.
+fn sort_header_attributes(
+    file: &mut std::fs::File,
+    attributes: &[(String, String)],
+) -> std::io::Result<()> {
+    use std::io::{BufRead, BufReader, Read, Seek, SeekFrom, Write};
+    let bad = |what: &str| std::io::Error::other(format!("header as written: {what}"));
+    file.seek(SeekFrom::Start(0))?;
+    let mut r = BufReader::new(&mut *file);
+    let mut magic = [0u8; 8];
+    r.read_exact(&mut magic)?;
+    let mut pos = 8u64;
+    // (start, bytes) of each of our attributes, in file order.
+    let mut ours: Vec<(u64, Vec<u8>)> = Vec::new();
+    loop {
+        let mut attr = Vec::new();
+        r.read_until(0, &mut attr)?;
+        if attr.last() != Some(&0) {
+            return Err(bad("ends inside an attribute name"));
+        }
+        if attr.len() == 1 {
+            break; // the empty name that ends the header
+        }
+        let name_len = attr.len() - 1;
+        r.read_until(0, &mut attr)?;
+        let mut size = [0u8; 4];
+        r.read_exact(&mut size)?;
+        attr.extend_from_slice(&size);
+        let size = usize::try_from(i32::from_le_bytes(size)).map_err(|_| bad("negative size"))?;
+        let at = attr.len();
+        attr.resize(at + size, 0);
+        r.read_exact(&mut attr[at..])?;
+        let name = &attr[..name_len];
+        let len = attr.len() as u64;
+        if attributes.iter().any(|(k, _)| k.as_bytes() == name) {
+            ours.push((pos, attr));
+        }
+        pos += len;
+    }
+    drop(r);
+    let Some(&(start, _)) = ours.first() else {
+        return Ok(());
+    };
+    let contiguous = ours
+        .windows(2)
+        .all(|w| w[0].0 + w[0].1.len() as u64 == w[1].0);
+    if !contiguous {
+        return Err(bad("the string attributes are not written together"));
+    }
+    let name_of = |a: &[u8]| a.split(|&b| b == 0).next().unwrap_or(&[]).to_vec();
+    ours.sort_by_key(|(_, a)| name_of(a));
+    let bytes: Vec<u8> = ours.into_iter().flat_map(|(_, a)| a).collect();
+    file.seek(SeekFrom::Start(start))?;
+    file.write_all(&bytes)?;
+    file.flush()
 }
 
 /// One EXR channel: component `component` of every pixel of a layer.

@@ -245,3 +245,70 @@ fn many_layers_match_the_old_writer() {
     compare_writers("many", 37, 23, &layers, &a);
     compare_writers("many-wide", 130, 35, &layers[..9], &a[..1]);
 }
+
+/// The same image is the same bytes, whatever order its string attributes come in and
+/// whichever run writes it (exr itself writes them in a per-process random `HashMap` order):
+/// they are in name order in the header, which exr still reads pedantically.
+#[test]
+fn string_attributes_are_written_in_name_order() {
+    let dir = TempDir::new("attr-order");
+    let px = pixels(21, 9, 3);
+    let layers = [
+        Layer {
+            name: None,
+            pixels: &px,
+        },
+        Layer {
+            name: Some("direct"),
+            pixels: &px,
+        },
+    ];
+    let names: Vec<String> = (0..12)
+        .map(|i| format!("pathlog.n{:02}", (i * 7) % 12))
+        .collect();
+    let forward: Vec<(String, String)> = names
+        .iter()
+        .enumerate()
+        .map(|(i, k)| (k.clone(), "v".repeat(i + 1)))
+        .collect();
+    let mut backward = forward.clone();
+    backward.reverse();
+    for compression in COMPRESSIONS {
+        let opts = ExrOptions {
+            half: false,
+            compression,
+        };
+        let mut files = Vec::new();
+        for (i, a) in [&forward, &backward, &forward].into_iter().enumerate() {
+            let p = dir.path(&format!("{compression:?}-{i}.exr"));
+            image::write_exr(&p, 21, 9, &layers, a, &opts).unwrap();
+            files.push(std::fs::read(&p).unwrap());
+            let meta = MetaData::read_from_file(&p, true).unwrap();
+            let h = &meta.headers[0];
+            assert_eq!(
+                h.shared_attributes.other.len() + h.own_attributes.other.len(),
+                names.len()
+            );
+            let back = image::read_exr(&p).unwrap();
+            assert_eq!(back.attributes.len(), names.len(), "{compression:?}");
+            for (k, v) in &forward {
+                assert_eq!(back.attributes.get(k), Some(v), "{compression:?} {k}");
+            }
+        }
+        assert!(
+            files[0] == files[1] && files[1] == files[2],
+            "{compression:?}"
+        );
+        let at = |k: &str| {
+            let needle = format!("{k}\0string\0");
+            files[0]
+                .windows(needle.len())
+                .position(|w| w == needle.as_bytes())
+                .unwrap_or_else(|| panic!("{k} not in the header"))
+        };
+        let mut sorted = names.clone();
+        sorted.sort();
+        let positions: Vec<usize> = sorted.iter().map(|k| at(k)).collect();
+        assert!(positions.windows(2).all(|w| w[0] < w[1]), "{positions:?}");
+    }
+}

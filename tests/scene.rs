@@ -876,6 +876,36 @@ fn error_inline_cases() {
             "without a parameter name",
         ),
         (
+            "reflectance",
+            "<scene version=\"3.0.0\"><sensor type=\"perspective\"/><bsdf type=\"diffuse\">\n<rgb name=\"reflectance\" value=\"1.2, 0.5, 0.5\"/></bsdf></scene>",
+            2,
+            "\"reflectance\" = rgb 1.2, 0.5, 0.5 is outside [0, 1]",
+        ),
+        (
+            "transmittance",
+            "<scene version=\"3.0.0\"><sensor type=\"perspective\"/><bsdf type=\"dielectric\">\n<rgb name=\"specular_transmittance\" value=\"0.5, -0.1, 0.5\"/></bsdf></scene>",
+            2,
+            "\"specular_transmittance\" = rgb 0.5, -0.1, 0.5 is outside [0, 1]",
+        ),
+        (
+            "plasticrgb",
+            "<scene version=\"3.0.0\"><sensor type=\"perspective\"/><bsdf type=\"roughplastic\">\n<rgb name=\"diffuse_reflectance\" value=\"0.5, 0.5, 1.01\"/></bsdf></scene>",
+            2,
+            "outside [0, 1]",
+        ),
+        (
+            "roughior",
+            "<scene version=\"3.0.0\"><sensor type=\"perspective\"/><bsdf type=\"roughdielectric\">\n<float name=\"int_ior\" value=\"1.5\"/><float name=\"ext_ior\" value=\"1.5\"/></bsdf></scene>",
+            2,
+            "int_ior and ext_ior are both 1.5",
+        ),
+        (
+            "roughplasticior",
+            "<scene version=\"3.0.0\"><sensor type=\"perspective\"/><bsdf type=\"roughplastic\"><float name=\"ext_ior\" value=\"1.5\"/>\n<float name=\"int_ior\" value=\"1.5\"/></bsdf></scene>",
+            2,
+            "a rough interface needs them to differ",
+        ),
+        (
             "refshape",
             "<scene version=\"3.0.0\"><sensor type=\"perspective\"/><shape type=\"cube\" id=\"c\"/>\n<shape type=\"cube\"><ref id=\"c\"/></shape></scene>",
             2,
@@ -894,6 +924,36 @@ fn error_inline_cases() {
         );
         assert!(e.file.ends_with("scene.xml"), "{name}: {e}");
     }
+}
+
+/// What Mitsuba 3 accepts next to what it refuses above: rgb reflectances at 0 and 1, a
+/// grey `float` above 1 (not checked there either), equal indices on a smooth dielectric
+/// (an index-matched boundary) and on a smooth plastic.
+#[test]
+fn accepted_like_mitsuba() {
+    let xml = r#"<scene version="3.0.0"><sensor type="perspective"/>
+        <bsdf type="diffuse" id="edge"><rgb name="reflectance" value="0, 1, 0.5"/></bsdf>
+        <bsdf type="diffuse" id="grey"><float name="reflectance" value="1.2"/></bsdf>
+        <bsdf type="dielectric" id="matched"><float name="int_ior" value="1.33"/><float name="ext_ior" value="1.33"/></bsdf>
+        <bsdf type="plastic" id="plastic"><float name="int_ior" value="1.5"/><float name="ext_ior" value="1.5"/></bsdf>
+        <bsdf type="roughdielectric" id="rough"><float name="int_ior" value="1.5"/></bsdf>
+    </scene>"#;
+    let s = load_str("accepted", xml).unwrap();
+    match bsdf_kind(&s, "edge") {
+        BsdfKind::Diffuse { reflectance } => assert_eq!(*reflectance, Vec3::new(0.0, 1.0, 0.5)),
+        other => panic!("{other:?}"),
+    }
+    match bsdf_kind(&s, "grey") {
+        BsdfKind::Diffuse { reflectance } => assert_eq!(*reflectance, Vec3::splat(1.2)),
+        other => panic!("{other:?}"),
+    }
+    assert!(
+        matches!(bsdf_kind(&s, "matched"), BsdfKind::Dielectric { int_ior, ext_ior, .. } if int_ior == ext_ior)
+    );
+    assert!(matches!(
+        bsdf_kind(&s, "rough"),
+        BsdfKind::RoughDielectric { .. }
+    ));
 }
 
 #[test]

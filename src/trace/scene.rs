@@ -1468,7 +1468,7 @@ impl Loader {
         let mut twosided_ref: Option<(String, SrcLoc)> = None;
         let kind = match p.ty.as_str() {
             "diffuse" => BsdfKind::Diffuse {
-                reflectance: p.color("reflectance", Vec3::splat(0.5))?,
+                reflectance: p.reflectance("reflectance", Vec3::splat(0.5))?,
             },
             "conductor" | "roughconductor" => {
                 let rough = p.ty == "roughconductor";
@@ -1497,7 +1497,7 @@ impl Loader {
                 }
                 let eta = p.color("eta", Vec3::ZERO)?;
                 let k = p.color("k", Vec3::ONE)?;
-                let specular_reflectance = p.color("specular_reflectance", one)?;
+                let specular_reflectance = p.reflectance("specular_reflectance", one)?;
                 if rough {
                     BsdfKind::RoughConductor {
                         alpha_u,
@@ -1518,9 +1518,10 @@ impl Loader {
             "dielectric" | "roughdielectric" => {
                 let int_ior = p.ior("int_ior", "bk7")?;
                 let ext_ior = p.ior("ext_ior", "air")?;
-                let specular_reflectance = p.color("specular_reflectance", one)?;
-                let specular_transmittance = p.color("specular_transmittance", one)?;
+                let specular_reflectance = p.reflectance("specular_reflectance", one)?;
+                let specular_transmittance = p.reflectance("specular_transmittance", one)?;
                 if p.ty == "roughdielectric" {
+                    distinct_iors(&p, int_ior, ext_ior)?;
                     let (alpha_u, alpha_v) = p.alpha_uv()?;
                     let distribution = p.distribution()?;
                     self.sample_visible(&mut p)?;
@@ -1545,10 +1546,11 @@ impl Loader {
             "plastic" | "roughplastic" => {
                 let int_ior = p.ior("int_ior", "polypropylene")?;
                 let ext_ior = p.ior("ext_ior", "air")?;
-                let diffuse_reflectance = p.color("diffuse_reflectance", Vec3::splat(0.5))?;
-                let specular_reflectance = p.color("specular_reflectance", one)?;
+                let diffuse_reflectance = p.reflectance("diffuse_reflectance", Vec3::splat(0.5))?;
+                let specular_reflectance = p.reflectance("specular_reflectance", one)?;
                 let nonlinear = p.bool("nonlinear", false)?;
                 if p.ty == "roughplastic" {
+                    distinct_iors(&p, int_ior, ext_ior)?;
                     if let Some(l) = p.loc_of_opt("alpha_u").or(p.loc_of_opt("alpha_v")) {
                         return Err(err(
                             &l,
@@ -1888,6 +1890,22 @@ fn wrong_type(p: &Prop, expected: &str, found: &PropValue) -> SceneError {
     )
 }
 
+/// A rough interface needs a change of index (Mitsuba 3 refuses equal ones too): with
+/// int_ior = ext_ior its microfacet refraction is undefined.
+fn distinct_iors(p: &Plugin, int_ior: f32, ext_ior: f32) -> Result<(), SceneError> {
+    if int_ior == ext_ior {
+        let at = p.loc_of_opt("int_ior").or(p.loc_of_opt("ext_ior"));
+        return Err(err(
+            &at.unwrap_or_else(|| p.at.clone()),
+            format!(
+                "<bsdf type=\"{}\">: int_ior and ext_ior are both {int_ior}; a rough interface needs them to differ (Mitsuba 3 refuses this too; use a smooth dielectric for an index-matched boundary)",
+                p.ty
+            ),
+        ));
+    }
+    Ok(())
+}
+
 impl Plugin<'_, '_> {
     fn has(&self, name: &str) -> bool {
         self.props.iter().any(|p| p.name == name)
@@ -1965,6 +1983,27 @@ impl Plugin<'_, '_> {
                 ref other => Err(wrong_type(p, "rgb, spectrum or float", other)),
             },
         }
+    }
+
+    /// A reflectance or transmittance ([`Self::color`]): an `rgb` value must lie in [0, 1],
+    /// as Mitsuba 3 requires of its sRGB reflectance spectra (a `float` or constant
+    /// `spectrum` is not checked, as there).
+    fn reflectance(&mut self, name: &str, default: Vec3) -> Result<Vec3, SceneError> {
+        let rgb = self
+            .props
+            .iter()
+            .any(|p| p.name == name && matches!(p.value, PropValue::Rgb(_)));
+        let v = self.color(name, default)?;
+        if rgb && !(v.cmpge(Vec3::ZERO).all() && v.cmple(Vec3::ONE).all()) {
+            return Err(err(
+                &self.loc_of(name),
+                format!(
+                    "\"{name}\" = rgb {}, {}, {} is outside [0, 1] (a reflectance or transmittance; Mitsuba 3 refuses it too)",
+                    v.x, v.y, v.z
+                ),
+            ));
+        }
+        Ok(v)
     }
 
     fn point(&mut self, name: &str, default: Vec3) -> Result<Vec3, SceneError> {
