@@ -31,6 +31,7 @@ fn shape(kind: ShapeKind, to_world: Mat4, flip_normals: bool) -> ShapeDesc {
         kind,
         to_world,
         flip_normals,
+        face_normals: false,
         bsdf: None,
         emitter: None,
         at: at(),
@@ -799,5 +800,284 @@ fn shapes_beyond_the_traceable_range_are_errors_naming_the_shape() {
             Ok(_) => panic!("the mesh with {m} should be refused"),
             Err(e) => assert!(e.message.contains(want), "{e}"),
         }
+    }
+}
+
+// Mitsuba 3's orientation conventions. The expected vectors were measured with Mitsuba 3.9.1
+// (`scalar_rgb`, `Scene::ray_intersect` on the same shapes and rays): `si.n`, `si.sh_frame.n`
+// and `si.sh_frame.s`.
+
+fn obj(name: &str) -> ShapeKind {
+    ShapeKind::Obj {
+        path: mesh_path(name),
+    }
+}
+
+/// The shading frame's tangent as the integrator builds it for an anisotropic BSDF.
+fn tangent(h: &Hit) -> Vec3 {
+    pathlog::trace::bsdf::Frame::from_normal_tangent(h.ns, h.dpdu).s
+}
+
+#[test]
+fn vertex_normals_opposite_to_the_winding_are_kept_as_mitsuba() {
+    for flip in [false, true] {
+        let s = if flip { -1.0 } else { 1.0 };
+        let g = build(vec![shape(
+            obj("inverted_normals.obj"),
+            Mat4::IDENTITY,
+            flip,
+        )]);
+        for (o, d) in [
+            (Vec3::new(0.3, 0.2, 2.0), -Vec3::Z),
+            (Vec3::new(0.3, 0.2, -2.0), Vec3::Z),
+        ] {
+            let h = hit(&g, o, d);
+            // Geometric normal: the winding's side; shading normal: the vertex normals',
+            // never turned towards ng (the old convention did).
+            assert_vec(h.ng, Vec3::Z * s, 1e-6);
+            assert_vec(h.ns, -Vec3::Z * s, 1e-6);
+        }
+        // Area sampling reports the shading normal (the side an emitter emits to).
+        let smp = g.sample_shape(0, Vec3::new(0.3, 0.6, 0.2));
+        assert_vec(smp.n, -Vec3::Z * s, 1e-6);
+    }
+    // A tilted case: ns is the interpolated vertex normal, opposite to ng's hemisphere.
+    let g = build(vec![shape(
+        obj("tilted_quad_uv.obj"),
+        Mat4::IDENTITY,
+        false,
+    )]);
+    let h = hit(&g, Vec3::new(0.3, -0.2, 2.0), -Vec3::Z);
+    assert_vec(h.ng, Vec3::new(-0.235702, 0.235702, 0.942809), 1e-5);
+    assert_vec(h.ns, Vec3::new(0.0976981, 0.0108057, -0.995157), 1e-5);
+}
+
+#[test]
+fn meshes_without_normals_get_smooth_vertex_normals_unless_face_normals() {
+    // Mitsuba's OBJ and PLY loaders compute angle-weighted vertex normals from the
+    // world-space mesh (so a non-uniform scale changes them as measured).
+    for file in ["tent.obj", "tent.ply"] {
+        let kind = if file.ends_with("ply") {
+            ShapeKind::Ply {
+                path: mesh_path(file),
+            }
+        } else {
+            obj(file)
+        };
+        for (m, ng, ns) in [
+            (
+                Mat4::IDENTITY,
+                Vec3::new(-1.0, 0.0, 1.0).normalize(),
+                Vec3::new(-0.148554, 0.0, 0.988904),
+            ),
+            (
+                Mat4::from_scale(Vec3::new(1.0, 1.0, 3.0)),
+                Vec3::new(-0.948683, 0.0, 0.316228),
+                Vec3::new(-0.21467, 0.0, 0.976687),
+            ),
+        ] {
+            let g = build(vec![shape(kind.clone(), m, false)]);
+            let h = hit(&g, Vec3::new(-0.2, 0.1, 5.0), -Vec3::Z);
+            assert_vec(h.ng, ng, 1e-5);
+            assert_vec(h.ns, ns, 1e-5);
+            let mut faceted = shape(kind.clone(), m, false);
+            faceted.face_normals = true;
+            let h = hit(&build(vec![faceted]), Vec3::new(-0.2, 0.1, 5.0), -Vec3::Z);
+            assert_vec(h.ns, ng, 1e-5);
+        }
+    }
+    // face_normals also drops normals the file has.
+    let mut faceted = shape(obj("tilted_quad.obj"), Mat4::IDENTITY, true);
+    faceted.face_normals = true;
+    let h = hit(&build(vec![faceted]), Vec3::new(0.3, -0.2, 2.0), -Vec3::Z);
+    assert_vec(h.ns, h.ng, 0.0);
+    assert_vec(tangent(&h), Vec3::new(0.970143, 0.0, 0.242536), 1e-5);
+}
+
+#[test]
+fn mesh_tangents_follow_dp_du_as_mitsuba() {
+    let o = Vec3::new(0.3, -0.2, 2.0);
+    // (file, flip, expected tangent): without uvs the barycentric parameterisation (p1 - p0);
+    // with uvs the uv axes; with degenerate uvs coordinate_system(face normal).
+    for (file, flip, s) in [
+        (
+            "tilted_quad.obj",
+            false,
+            Vec3::new(0.995212, -0.00385666, -0.0976616),
+        ),
+        (
+            "tilted_quad.obj",
+            true,
+            Vec3::new(0.995212, -0.00385666, -0.0976616),
+        ),
+        (
+            "tilted_quad_uv.obj",
+            false,
+            Vec3::new(-0.0254242, 0.999642, 0.00835839),
+        ),
+        (
+            "tilted_quad_uv.obj",
+            true,
+            Vec3::new(-0.0254242, 0.999642, 0.00835839),
+        ),
+        (
+            "degenerate_uv.obj",
+            false,
+            Vec3::new(0.994838, 0.0265153, -0.0979546),
+        ),
+    ] {
+        let g = build(vec![shape(obj(file), Mat4::IDENTITY, flip)]);
+        let h = hit(&g, o, -Vec3::Z);
+        let got = tangent(&h);
+        assert!(
+            (got - s).length() < 1e-5,
+            "{file} flip={flip}: {got} != {s}"
+        );
+        assert!(got.dot(h.ns).abs() < 1e-6);
+    }
+}
+
+#[test]
+fn built_in_shape_tangents_follow_dp_du_as_mitsuba() {
+    let rot30 = Mat4::from_rotation_z(PI / 6.0);
+    let cases: Vec<(ShapeKind, Mat4, bool, Vec3, Vec3, Vec3)> = vec![
+        // Rectangle: the object +x axis, whatever flip_normals.
+        (
+            ShapeKind::Rectangle,
+            rot30,
+            false,
+            Vec3::new(0.3, 0.2, 2.0),
+            -Vec3::Z,
+            Vec3::new(0.866025, 0.5, 0.0),
+        ),
+        (
+            ShapeKind::Rectangle,
+            Mat4::IDENTITY,
+            true,
+            Vec3::new(0.3, 0.2, 2.0),
+            -Vec3::Z,
+            Vec3::X,
+        ),
+        // Disk: the radial direction, through a non-uniform scale.
+        (
+            ShapeKind::Disk,
+            Mat4::from_scale(Vec3::new(2.0, 0.5, 1.0)),
+            false,
+            Vec3::new(0.3, -0.2, 2.0),
+            -Vec3::Z,
+            Vec3::new(0.83205, -0.5547, 0.0),
+        ),
+        // Sphere: increasing longitude about the object z axis...
+        (
+            ShapeKind::Sphere {
+                center: Vec3::ZERO,
+                radius: 1.0,
+            },
+            Mat4::IDENTITY,
+            false,
+            Vec3::new(0.3, 0.2, 3.0),
+            -Vec3::Z,
+            Vec3::new(-0.5547, 0.83205, 0.0),
+        ),
+        (
+            ShapeKind::Sphere {
+                center: Vec3::ZERO,
+                radius: 1.0,
+            },
+            Mat4::from_rotation_x(PI / 2.0),
+            false,
+            Vec3::new(3.0, 0.2, 0.3),
+            -Vec3::X,
+            Vec3::new(-0.306186, 0.0, 0.951972),
+        ),
+        (
+            ShapeKind::Sphere {
+                center: Vec3::ZERO,
+                radius: 2.0,
+            },
+            Mat4::IDENTITY,
+            true,
+            Vec3::new(0.3, 0.2, 3.0),
+            -Vec3::Z,
+            Vec3::new(-0.5547, 0.83205, 0.0),
+        ),
+        // ...and coordinate_system(n) at a pole.
+        (
+            ShapeKind::Sphere {
+                center: Vec3::ZERO,
+                radius: 1.0,
+            },
+            Mat4::IDENTITY,
+            false,
+            Vec3::new(0.0, 0.0, 3.0),
+            -Vec3::Z,
+            Vec3::X,
+        ),
+        // Cube: the u axis of each face of Mitsuba's cube mesh.
+        (
+            ShapeKind::Cube,
+            Mat4::IDENTITY,
+            false,
+            Vec3::new(0.3, 0.2, 3.0),
+            -Vec3::Z,
+            Vec3::Y,
+        ),
+        (
+            ShapeKind::Cube,
+            Mat4::IDENTITY,
+            false,
+            Vec3::new(0.3, 0.2, -3.0),
+            Vec3::Z,
+            -Vec3::Y,
+        ),
+        (
+            ShapeKind::Cube,
+            Mat4::IDENTITY,
+            false,
+            Vec3::new(3.0, 0.2, 0.3),
+            -Vec3::X,
+            Vec3::Y,
+        ),
+        (
+            ShapeKind::Cube,
+            Mat4::IDENTITY,
+            false,
+            Vec3::new(-3.0, 0.2, 0.3),
+            Vec3::X,
+            Vec3::Y,
+        ),
+        (
+            ShapeKind::Cube,
+            Mat4::IDENTITY,
+            false,
+            Vec3::new(0.2, 3.0, 0.3),
+            -Vec3::Y,
+            -Vec3::X,
+        ),
+        (
+            ShapeKind::Cube,
+            Mat4::IDENTITY,
+            false,
+            Vec3::new(0.2, -3.0, 0.3),
+            Vec3::Y,
+            Vec3::Z,
+        ),
+        (
+            ShapeKind::Cube,
+            Mat4::from_scale(Vec3::new(-1.0, 1.0, 1.0)),
+            false,
+            Vec3::new(0.3, 0.2, 3.0),
+            -Vec3::Z,
+            Vec3::Y,
+        ),
+    ];
+    for (kind, m, flip, o, d, s) in cases {
+        let g = build(vec![shape(kind.clone(), m, flip)]);
+        let h = hit(&g, o, d);
+        let got = tangent(&h);
+        assert!(
+            (got - s).length() < 1e-5,
+            "{kind:?} {m:?} flip={flip}: {got} != {s}"
+        );
     }
 }

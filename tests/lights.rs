@@ -271,3 +271,40 @@ fn an_emitter_without_a_bsdf_reflects_nothing_as_in_mitsuba() {
     assert_eq!(reflectance(0), Vec3::ZERO);
     assert_eq!(reflectance(1), Vec3::splat(0.5));
 }
+
+#[test]
+fn a_mesh_emits_towards_its_vertex_normals_as_mitsuba() {
+    // The quad is wound to face +z but its vertex normals point to -z: Mitsuba's area
+    // emitter decides the front with the shading frame (`Frame3f::cos_theta(si.wi)`), and
+    // `Mesh::sample_position` reports the vertex normal, so the light shines towards -z.
+    let mesh = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/mesh/inverted_normals.obj");
+    for flip in [false, true] {
+        let p = scene(
+            &format!("inverted-{flip}.xml"),
+            &format!(
+                r#"<shape type="obj" id="lamp"><string name="filename" value="{}"/><boolean name="flip_normals" value="{flip}"/>
+                     <emitter type="area"><rgb name="radiance" value="1,1,1"/></emitter></shape>"#,
+                mesh.display()
+            ),
+        );
+        let w = world(&p);
+        // The lit side: -z, or +z when flip_normals negates both normals.
+        let lit = if flip { 1.0 } else { -1.0 };
+        for side in [-1.0f32, 1.0] {
+            let o = Vec3::new(0.1, 0.2, 2.0 * side);
+            let d = Vec3::new(0.0, 0.0, -side);
+            let h = w.geometry.intersect(o, d, 0.0, f32::INFINITY).unwrap();
+            assert_eq!(
+                w.emitted(&h, d).is_some(),
+                side == lit,
+                "flip={flip} side={side}"
+            );
+            let s = w.sample_light(o, 0.5, (0.3, 0.6), 0.2);
+            assert_eq!(s.is_some(), side == lit, "flip={flip} side={side}");
+            if side == lit {
+                let pdf = w.area_light_pdf(0, &h, d);
+                assert!(pdf > 0.0 && pdf.is_finite());
+            }
+        }
+    }
+}

@@ -66,6 +66,22 @@ impl Frame {
         Frame { s, t, n }
     }
 
+    /// The frame around a unit `n` whose `s` axis is `tangent` projected onto the plane
+    /// normal to `n` (Gram–Schmidt), as Mitsuba 3's `SurfaceInteraction::initialize_sh_frame`
+    /// orients the shading frame by ∂p/∂u; `t = n × s`. A tangent that is zero (or parallel
+    /// to `n`, or not finite) gives [`Frame::from_normal`].
+    pub fn from_normal_tangent(n: Vec3, tangent: Vec3) -> Frame {
+        let s = (tangent - n * n.dot(tangent)).normalize_or_zero();
+        if s == Vec3::ZERO {
+            return Frame::from_normal(n);
+        }
+        Frame {
+            s,
+            t: n.cross(s),
+            n,
+        }
+    }
+
     pub fn to_local(&self, v: Vec3) -> Vec3 {
         Vec3::new(v.dot(self.s), v.dot(self.t), v.dot(self.n))
     }
@@ -339,6 +355,18 @@ impl Bsdf {
             Bsdf::Plastic(_) => Plastic::LOBES,
             Bsdf::RoughPlastic(_) => RoughPlastic::LOBES,
             Bsdf::TwoSided(inner) => inner.nee_lobes(),
+        }
+    }
+
+    /// Whether the BSDF's response depends on the orientation of the shading frame's tangent
+    /// (a rough conductor or dielectric with `alpha_u != alpha_v`): only then does the
+    /// integrator orient the frame by the surface's ∂p/∂u.
+    pub fn is_anisotropic(&self) -> bool {
+        match self {
+            Bsdf::RoughConductor(b) => b.microfacet.is_anisotropic(),
+            Bsdf::RoughDielectric(b) => b.microfacet.is_anisotropic(),
+            Bsdf::TwoSided(inner) => inner.is_anisotropic(),
+            _ => false,
         }
     }
 

@@ -9,12 +9,26 @@
 //! | `disk`      | analytic ellipse (the unit disk under `to_world`): exact area; `prim` 0 |
 //! | `obj`/`ply` | triangle meshes, positions by `to_world`, normals by its inverse transpose |
 //!
-//! Orientation: [`Hit::ng`] and [`ShapeSample::n`] point to the side the shape's normals face
-//! (outwards for spheres and cubes, +z of the object frame for rectangles and disks, the
-//! counter-clockwise winding side for meshes), negated by `flip_normals`. They are never
-//! flipped towards the ray: the integrator decides front/back with `dot(ng, d)`. For built-in
-//! shapes a mirroring `to_world` (negative determinant) does not turn the normal inwards
-//! (Mitsuba transforms their normals with the inverse transpose).
+//! Orientation (Mitsuba 3's conventions, `Mesh::compute_surface_interaction` and the shapes'
+//! own): [`Hit::ng`] points to the side the shape's surface faces (outwards for spheres and
+//! cubes, +z of the object frame for rectangles and disks, the counter-clockwise winding side
+//! for meshes), negated by `flip_normals`. [`Hit::ns`] is the shading normal: for meshes the
+//! interpolated vertex normals, negated by `flip_normals` and **not** made to agree with
+//! `ng` (a mesh whose vertex normals oppose its winding is shaded, and emits, on the side of
+//! its vertex normals); elsewhere `ng`. OBJ and PLY meshes without normals get smooth
+//! angle-weighted vertex normals computed from the world-space triangles, as Mitsuba's
+//! loaders do, unless `face_normals` is set. [`ShapeSample::n`] is the shading normal at the
+//! sampled point. Neither normal is flipped towards the ray. For built-in shapes a mirroring
+//! `to_world` (negative determinant) does not turn the normal inwards (Mitsuba transforms
+//! their normals with the inverse transpose).
+//!
+//! Tangent: [`Hit::dpdu`] is ∂p/∂u of the shape's parameterisation, which orients the
+//! shading frame of anisotropic BSDFs ([`crate::trace::bsdf::Frame::from_normal_tangent`]):
+//! for meshes from the triangle's texture coordinates (the barycentric parameterisation
+//! (u, v) = (b1, b2), i.e. `p1 - p0`, without them; for degenerate uvs the first axis of
+//! Mitsuba's `coordinate_system` of the unflipped face normal); for rectangles the object +x
+//! axis, for the cube the per-face u axis of Mitsuba's cube mesh, for spheres the direction
+//! of increasing longitude φ about the object z axis, for disks the radial direction.
 //!
 //! Ray epsilon: none. Start secondary rays at [`offset_origin`] and use `tmin = 0`; for a
 //! shadow ray to a sampled point use `tmax` a little short of the distance (e.g.
@@ -53,9 +67,12 @@ pub struct Hit {
     /// Unit geometric normal on the side the shape's normals face (after `flip_normals`);
     /// not flipped towards the ray.
     pub ng: Vec3,
-    /// Unit shading normal (interpolated vertex normals when present, else `ng`), in `ng`'s
-    /// hemisphere.
+    /// Unit shading normal: interpolated vertex normals when present (negated by
+    /// `flip_normals`, possibly opposite to `ng`, as Mitsuba), else `ng`.
     pub ns: Vec3,
+    /// ∂p/∂u of the shape's parameterisation (see the module doc); only its direction is
+    /// meaningful. Zero where it is undefined (a sphere's poles).
+    pub dpdu: Vec3,
     pub uv: Vec2,
     /// Index into [`SceneDesc::shapes`].
     pub shape: u32,
@@ -67,7 +84,8 @@ pub struct Hit {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ShapeSample {
     pub p: Vec3,
-    /// Unit normal, oriented as [`Hit::ng`].
+    /// Unit shading normal at the point, oriented as [`Hit::ns`] (Mitsuba's
+    /// `Mesh::sample_position`): the side an area emitter on the shape emits to.
     pub n: Vec3,
     /// Density per unit area: 1 / area (0 for a shape of zero area).
     pub pdf_area: f32,
@@ -121,6 +139,8 @@ pub struct Geometry {
     tri_ng: Vec<Vec3>,
     /// World-space oriented vertex normals, when the mesh has them.
     tri_ns: Vec<Option<[Vec3; 3]>>,
+    /// ∂p/∂u per triangle ([`Hit::dpdu`]).
+    tri_dpdu: Vec<Vec3>,
     tri_uv: Vec<[Vec2; 3]>,
     tri_shape: Vec<u32>,
     /// Triangle index within its shape.
@@ -195,6 +215,7 @@ impl Geometry {
             tri_pos: Vec::new(),
             tri_ng: Vec::new(),
             tri_ns: Vec::new(),
+            tri_dpdu: Vec::new(),
             tri_uv: Vec::new(),
             tri_shape: Vec::new(),
             tri_local: Vec::new(),
@@ -210,6 +231,7 @@ impl Geometry {
                 return Err(shape_err(shape, "to_world is not finite".into()));
             }
             let m3 = Mat3::from_mat4(m);
+            let mut smooth = false;
             let mesh = match &shape.kind {
                 ShapeKind::Sphere { center, radius } => {
                     let full = m
@@ -281,11 +303,23 @@ impl Geometry {
                     }
                     mesh
                 }
-                ShapeKind::Obj { path } => load_obj(path, &shape.at)?,
-                ShapeKind::Ply { path } => load_ply(path, &shape.at)?,
+                ShapeKind::Obj { path } | ShapeKind::Ply { path } => {
+                    let mut mesh = if matches!(shape.kind, ShapeKind::Obj { .. }) {
+                        load_obj(path, &shape.at)?
+                    } else {
+                        load_ply(path, &shape.at)?
+                    };
+                    if shape.face_normals {
+                        mesh.normals = None;
+                    } else if mesh.normals.is_none() {
+                        // As Mitsuba's loaders: smooth normals, from the world-space mesh.
+                        smooth = true;
+                    }
+                    mesh
+                }
             };
             let start = aabbs.len();
-            g.add_mesh(index as u32, &mesh, m, sign, &mut aabbs);
+            g.add_mesh(index as u32, &mesh, m, sign, smooth, &mut aabbs);
             check_extent(shape, &aabbs[start..])?;
         }
 
@@ -314,7 +348,17 @@ impl Geometry {
         Ok(g)
     }
 
-    fn add_mesh(&mut self, shape: u32, mesh: &TriMesh, m: Mat4, sign: f32, aabbs: &mut Vec<Aabb>) {
+    /// Adds `mesh` under `m`; `smooth`: give it angle-weighted vertex normals computed from
+    /// its world-space triangles (it must have none).
+    fn add_mesh(
+        &mut self,
+        shape: u32,
+        mesh: &TriMesh,
+        m: Mat4,
+        sign: f32,
+        smooth: bool,
+        aabbs: &mut Vec<Aabb>,
+    ) {
         let nm = normal_matrix(Mat3::from_mat4(m));
         let first_tri = self.tri_pos.len() as u32;
         let mut cdf = Vec::with_capacity(mesh.indices.len());
@@ -324,11 +368,20 @@ impl Geometry {
             .iter()
             .map(|&p| m.transform_point3(p))
             .collect();
-        let normals: Option<Vec<Vec3>> = mesh.normals.as_ref().map(|ns| {
-            ns.iter()
-                .map(|&n| (nm * n).normalize_or_zero() * sign)
-                .collect()
-        });
+        let normals: Option<Vec<Vec3>> = if smooth {
+            Some(
+                angle_weighted_normals(&positions, &mesh.indices)
+                    .into_iter()
+                    .map(|n| n * sign)
+                    .collect(),
+            )
+        } else {
+            mesh.normals.as_ref().map(|ns| {
+                ns.iter()
+                    .map(|&n| (nm * n).normalize_or_zero() * sign)
+                    .collect()
+            })
+        };
         for (local, tri) in mesh.indices.iter().enumerate() {
             let [a, b, c] = tri.map(|i| positions[i as usize]);
             let cross = (b - a).cross(c - a);
@@ -341,10 +394,12 @@ impl Geometry {
             self.tri_ng.push(cross.normalize_or_zero() * sign);
             self.tri_ns
                 .push(normals.as_ref().map(|ns| tri.map(|i| ns[i as usize])));
-            self.tri_uv.push(match &mesh.uvs {
+            let uv = match &mesh.uvs {
                 Some(uvs) => tri.map(|i| uvs[i as usize]),
                 None => [Vec2::ZERO, Vec2::X, Vec2::Y],
-            });
+            };
+            self.tri_dpdu.push(triangle_dpdu([a, b, c], uv, cross));
+            self.tri_uv.push(uv);
             self.tri_shape.push(shape);
             self.tri_local.push(local as u32);
             let global = self.tri_pos.len() as u32 - 1;
@@ -461,17 +516,9 @@ impl Geometry {
                 if ng == Vec3::ZERO {
                     ng = -d;
                 }
+                // Not turned towards `ng`: Mitsuba shades with the vertex normals as they are.
                 let ns = match self.tri_ns[i] {
-                    Some([n0, n1, n2]) => {
-                        let n = (n0 * w + n1 * bary.x + n2 * bary.y).normalize_or_zero();
-                        if n == Vec3::ZERO {
-                            ng
-                        } else if n.dot(ng) < 0.0 {
-                            -n
-                        } else {
-                            n
-                        }
-                    }
+                    Some([n0, n1, n2]) => (n0 * w + n1 * bary.x + n2 * bary.y).normalize_or(ng),
                     None => ng,
                 };
                 let [a, b, c] = self.tri_uv[i];
@@ -480,13 +527,14 @@ impl Geometry {
                     p,
                     ng,
                     ns,
+                    dpdu: self.tri_dpdu[i],
                     uv: a * w + b * bary.x + c * bary.y,
                     shape: self.tri_shape[i],
                     prim: self.tri_local[i],
                 }
             }
             Prim::Analytic(s) => {
-                let (p, ng, uv) = match &self.shapes[s as usize].geom {
+                let (p, ng, uv, dpdu) = match &self.shapes[s as usize].geom {
                     ShapeGeom::Sphere {
                         center,
                         radius,
@@ -505,7 +553,9 @@ impl Geometry {
                             phi / std::f32::consts::TAU,
                             l.z.clamp(-1.0, 1.0).acos() / std::f32::consts::PI,
                         );
-                        (*center + dir * *radius, dir * *sign, uv)
+                        // ∂p/∂φ ∝ (-y, x, 0) in the object frame (Mitsuba's sphere).
+                        let dpdu = to_local.transpose() * Vec3::new(-l.y, l.x, 0.0);
+                        (*center + dir * *radius, dir * *sign, uv, dpdu)
                     }
                     ShapeGeom::Disk { center, ax, ay, n } => {
                         let (x, y) = disk_local(*center, *ax, *ay, o + d * t);
@@ -517,15 +567,17 @@ impl Geometry {
                             phi
                         };
                         let uv = Vec2::new((x * x + y * y).sqrt(), phi / std::f32::consts::TAU);
-                        (p, *n, uv)
+                        // ∂p/∂r: the radial direction (Mitsuba's disk).
+                        (p, *n, uv, *ax * x + *ay * y)
                     }
-                    ShapeGeom::Mesh { .. } => (o + d * t, -d, Vec2::ZERO),
+                    ShapeGeom::Mesh { .. } => (o + d * t, -d, Vec2::ZERO, Vec3::ZERO),
                 };
                 Hit {
                     t,
                     p,
                     ng,
                     ns: ng,
+                    dpdu,
                     uv,
                     shape: s,
                     prim: 0,
@@ -606,7 +658,14 @@ impl Geometry {
                 let su = u.y.sqrt();
                 let b0 = 1.0 - su;
                 let b1 = u.z * su;
-                (a * b0 + b * b1 + c * (1.0 - b0 - b1), self.tri_ng[i])
+                let b2 = 1.0 - b0 - b1;
+                let ng = self.tri_ng[i];
+                // The shading normal, as Mitsuba's `Mesh::sample_position`.
+                let n = match self.tri_ns[i] {
+                    Some([n0, n1, n2]) => (n0 * b0 + n1 * b1 + n2 * b2).normalize_or(ng),
+                    None => ng,
+                };
+                (a * b0 + b * b1 + c * b2, n)
             }
             ShapeGeom::Sphere {
                 center,
@@ -800,6 +859,46 @@ fn disk_t(c: Vec3, ax: Vec3, ay: Vec3, o: Vec3, d: Vec3) -> f32 {
     } else {
         f32::INFINITY
     }
+}
+
+/// ∂p/∂u of the triangle `p` with texture coordinates `uv` (Mitsuba's mesh: solved from the
+/// uv differences; for degenerate uvs the first axis of `coordinate_system` of the face
+/// normal along `cross` = (p1 − p0) × (p2 − p0)).
+fn triangle_dpdu(p: [Vec3; 3], uv: [Vec2; 3], cross: Vec3) -> Vec3 {
+    let (dp0, dp1) = (p[1] - p[0], p[2] - p[0]);
+    let (duv0, duv1) = (uv[1] - uv[0], uv[2] - uv[0]);
+    let det = duv0.x * duv1.y - duv0.y * duv1.x;
+    if det != 0.0 {
+        (dp0 * duv1.y - dp1 * duv0.y) / det
+    } else {
+        let n = cross.normalize_or_zero();
+        if n == Vec3::ZERO {
+            Vec3::ZERO
+        } else {
+            crate::trace::bsdf::Frame::from_normal(n).s
+        }
+    }
+}
+
+/// Unit vertex normals of a mesh as Mitsuba's `Mesh::recompute_vertex_normals`: each
+/// triangle's unit face normal weighted by the triangle's angle at the vertex (Thürmer and
+/// Wüthrich 1998), summed and normalised; zero for a vertex of degenerate triangles only.
+fn angle_weighted_normals(positions: &[Vec3], indices: &[[u32; 3]]) -> Vec<Vec3> {
+    let mut acc = vec![Vec3::ZERO; positions.len()];
+    for tri in indices {
+        let v = tri.map(|i| positions[i as usize]);
+        let n = (v[1] - v[0]).cross(v[2] - v[0]).normalize_or_zero();
+        if n == Vec3::ZERO {
+            continue;
+        }
+        for k in 0..3 {
+            let e1 = (v[(k + 1) % 3] - v[k]).normalize_or_zero();
+            let e2 = (v[(k + 2) % 3] - v[k]).normalize_or_zero();
+            let angle = e1.dot(e2).clamp(-1.0, 1.0).acos();
+            acc[tri[k] as usize] += n * angle;
+        }
+    }
+    acc.into_iter().map(Vec3::normalize_or_zero).collect()
 }
 
 /// How far [`offset_origin`] pushes a point, per unit of `1 + max |p_i|`: 89 · 2⁻²⁴, the

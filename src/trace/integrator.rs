@@ -133,7 +133,12 @@ pub fn trace_sample<S: PathSink>(
                 sink.prefetch(&prefix, World::scatter_key(shape, lobe));
             }
         }
-        let frame = Frame::from_normal(hit.ns);
+        // Mitsuba orients the shading frame by ∂p/∂u; only anisotropic BSDFs can tell.
+        let frame = if bsdf.is_anisotropic() {
+            Frame::from_normal_tangent(hit.ns, hit.dpdu)
+        } else {
+            Frame::from_normal(hit.ns)
+        };
         let wo = frame.to_local(-d);
 
         // Next-event estimation, split per lobe. The prefixes it extends are kept: BSDF

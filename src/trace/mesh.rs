@@ -99,31 +99,36 @@ impl TriMesh {
         }
     }
 
-    /// The cube [-1, 1]³ with outward normals, 12 triangles (Mitsuba's `cube`).
+    /// The cube [-1, 1]³ with outward normals, 12 triangles (Mitsuba's `cube`). Each face's
+    /// texture coordinates run as in Mitsuba's cube mesh, so that ∂p/∂u (the tangent of
+    /// anisotropic BSDFs) is the same: u along +y on the ±x faces and on +z, along −y on −z,
+    /// along −x on +y and along +z on −y.
     pub fn cube() -> TriMesh {
         let mut mesh = TriMesh {
             uvs: Some(Vec::new()),
             ..TriMesh::default()
         };
-        // Each face: its normal axis and sign; corners go counter-clockwise seen from outside.
-        for axis in 0..3 {
-            for sign in [-1.0f32, 1.0] {
-                let mut n = Vec3::ZERO;
-                n[axis] = sign;
-                // Two tangents with t1 × t2 = n.
-                let mut t1 = Vec3::ZERO;
-                t1[(axis + 1) % 3] = 1.0;
-                let t2 = n.cross(t1);
-                let base = mesh.positions.len() as u32;
-                for (a, b) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
-                    mesh.positions.push(n + t1 * a + t2 * b);
-                    if let Some(uvs) = &mut mesh.uvs {
-                        uvs.push(Vec2::new((a + 1.0) / 2.0, (b + 1.0) / 2.0));
-                    }
+        // (normal, u axis, v axis) per face; u × v = −normal.
+        let faces = [
+            (Vec3::X, Vec3::Y, -Vec3::Z),
+            (-Vec3::X, Vec3::Y, Vec3::Z),
+            (Vec3::Y, -Vec3::X, -Vec3::Z),
+            (-Vec3::Y, Vec3::Z, Vec3::X),
+            (Vec3::Z, Vec3::Y, Vec3::X),
+            (-Vec3::Z, -Vec3::Y, Vec3::X),
+        ];
+        for (n, du, dv) in faces {
+            let base = mesh.positions.len() as u32;
+            for (u, v) in [(0.0f32, 0.0f32), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)] {
+                mesh.positions
+                    .push(n + du * (2.0 * u - 1.0) + dv * (2.0 * v - 1.0));
+                if let Some(uvs) = &mut mesh.uvs {
+                    uvs.push(Vec2::new(u, v));
                 }
-                mesh.indices.push([base, base + 1, base + 2]);
-                mesh.indices.push([base, base + 2, base + 3]);
             }
+            // Counter-clockwise seen from outside (u × v = −n).
+            mesh.indices.push([base, base + 2, base + 1]);
+            mesh.indices.push([base, base + 3, base + 2]);
         }
         mesh
     }

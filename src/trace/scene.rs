@@ -293,6 +293,9 @@ pub struct ShapeDesc {
     pub kind: ShapeKind,
     pub to_world: Mat4,
     pub flip_normals: bool,
+    /// `obj`/`ply` only: shade with the triangles' own normals, ignoring (or not computing)
+    /// vertex normals (Mitsuba's `face_normals`). Always false for the built-in shapes.
+    pub face_normals: bool,
     /// Index into [`SceneDesc::bsdfs`]; `None` = Mitsuba's default, diffuse with
     /// reflectance 0.5, or 0 (black) for a shape with an area emitter.
     pub bsdf: Option<usize>,
@@ -1660,6 +1663,7 @@ impl Loader {
         let index = self.shapes.len();
         let ty = p.ty.clone();
         let label = self.label(&mut p, || format!("{ty}_{index}"))?;
+        let mut face_normals = false;
         let kind = match p.ty.as_str() {
             "rectangle" => ShapeKind::Rectangle,
             "cube" => ShapeKind::Cube,
@@ -1696,13 +1700,7 @@ impl Loader {
                         ),
                     ));
                 }
-                let fnloc = p.loc_of("face_normals");
-                if p.bool("face_normals", false)? {
-                    return Err(err(
-                        &fnloc,
-                        "face_normals=true is not supported yet (pathlog uses the mesh's vertex normals)",
-                    ));
-                }
+                face_normals = p.bool("face_normals", false)?;
                 if p.ty == "obj" {
                     if let Some(prop) = p.take("flip_tex_coords") {
                         let at = prop.at.clone();
@@ -1763,6 +1761,7 @@ impl Loader {
             kind,
             to_world,
             flip_normals,
+            face_normals,
             bsdf,
             emitter,
             at: p.at,

@@ -339,12 +339,14 @@ impl World {
     }
 
     /// Radiance leaving an area light's surface at `hit` towards `-d` (zero from the back).
+    /// The front is the shading normal's side, as Mitsuba's `area` emitter decides with the
+    /// shading frame (a mesh whose vertex normals oppose its winding emits towards them).
     pub fn emitted(&self, hit: &Hit, d: Vec3) -> Option<(usize, Vec3)> {
         let l = self.shape_light[hit.shape as usize]?;
         let Light::Area { radiance, .. } = self.lights[l] else {
             return None;
         };
-        if hit.ng.dot(-d) > 0.0 {
+        if hit.ns.dot(-d) > 0.0 {
             Some((l, radiance))
         } else {
             None
@@ -357,7 +359,8 @@ impl World {
         let Light::Area { shape, .. } = self.lights[l] else {
             return 0.0;
         };
-        let cos = hit.ng.dot(-d).abs();
+        // The shading normal, as Mitsuba's `PositionSample` of a surface interaction.
+        let cos = hit.ns.dot(-d).abs();
         if cos <= 0.0 {
             return 0.0;
         }

@@ -22,6 +22,11 @@ impl Microfacet {
     /// Alphas below this are clamped (Mitsuba clamps to 1e-4 as well).
     const MIN_ALPHA: f32 = 1e-4;
 
+    /// `alpha_u != alpha_v`: the distribution is not rotationally symmetric about the normal.
+    pub fn is_anisotropic(&self) -> bool {
+        self.alpha_u != self.alpha_v
+    }
+
     pub fn new(distribution: Distribution, alpha_u: f32, alpha_v: f32) -> Self {
         Microfacet {
             distribution,
