@@ -391,3 +391,85 @@ fn cancelled_render_leaves_no_file() {
         .collect();
     assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
 }
+
+/// Writes `body` as a scene (camera at `eye` looking at the origin, 16×16) into the test
+/// folder and returns its path.
+fn normals_scene(name: &str, eye: &str, body: &str) -> String {
+    let p = tmp(name);
+    std::fs::write(
+        &p,
+        format!(
+            r#"<scene version="3.0.0"><integrator type="path"><integer name="max_depth" value="3"/></integrator>
+<sensor type="perspective"><float name="fov" value="30"/><transform name="to_world"><lookat origin="{eye}" target="0,0,0" up="0,1,0"/></transform>
+<film type="hdrfilm"><integer name="width" value="16"/><integer name="height" value="16"/><rfilter type="box"/></film></sensor>
+{body}
+</scene>"#
+        ),
+    )
+    .unwrap();
+    p.to_str().unwrap().to_string()
+}
+
+#[test]
+fn meshes_are_shaded_and_emit_on_their_vertex_normals_side_as_mitsuba() {
+    // inverted_normals.obj: a quad in z = 0 wound towards +z with vertex normals -z. As in
+    // Mitsuba 3, only the vertex normals count for shading and emission, so it renders as the
+    // same quad wound towards -z; the winding only decides which side rays start on.
+    let mesh_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/mesh");
+    let inverted = mesh_dir.join("inverted_normals.obj");
+    let text = std::fs::read_to_string(&inverted).unwrap();
+    let rewound = tmp("rewound_normals.obj");
+    let swapped: String = text
+        .lines()
+        .map(|l| match l.strip_prefix("f ") {
+            Some(f) => {
+                let c: Vec<&str> = f.split_whitespace().collect();
+                format!("f {} {} {}\n", c[0], c[2], c[1])
+            }
+            None => format!("{l}\n"),
+        })
+        .collect();
+    std::fs::write(&rewound, swapped).unwrap();
+    let lit = |mesh: &Path, name: &str| {
+        let scene = normals_scene(
+            name,
+            "0.6, 0.9, -3",
+            &format!(
+                r#"<emitter type="point"><point name="position" x="1" y="1.5" z="-2"/><rgb name="intensity" value="5,5,5"/></emitter>
+<shape type="obj"><string name="filename" value="{}"/><bsdf type="diffuse"><rgb name="reflectance" value="0.8,0.6,0.4"/></bsdf></shape>"#,
+                mesh.display()
+            ),
+        );
+        Job::new(&scene, 16, 16, 16).run().unwrap().beauty
+    };
+    let a = lit(&inverted, "inverted-lit.xml");
+    let b = lit(&rewound, "rewound-lit.xml");
+    let mean =
+        |img: &[[f32; 3]]| img.iter().map(|p| f64::from(p[0])).sum::<f64>() / img.len() as f64;
+    // Seen and lit from -z, its vertex normals' side: lit (the old rule, vertex normals
+    // turned towards the winding, made it black from here).
+    assert!(mean(&a) > 0.01, "mean {}", mean(&a));
+    for (pa, pb) in a.iter().zip(&b) {
+        for c in 0..3 {
+            assert!(
+                rel(f64::from(pa[c]), f64::from(pb[c])) < 1e-4,
+                "{pa:?} != {pb:?}"
+            );
+        }
+    }
+    // As an area light: radiance 2 towards -z, nothing towards +z.
+    for (eye, want) in [("0, 0, -3", 2.0f32), ("0, 0, 3", 0.0)] {
+        let scene = normals_scene(
+            &format!("inverted-lamp-{want}.xml"),
+            eye,
+            &format!(
+                r#"<shape type="obj"><string name="filename" value="{}"/><emitter type="area"><rgb name="radiance" value="2,2,2"/></emitter></shape>"#,
+                inverted.display()
+            ),
+        );
+        let img = Job::new(&scene, 16, 16, 4).run().unwrap().beauty;
+        // The centre pixels see the quad (it spans ±18° of the 30° view at distance 3).
+        let centre = img[8 * 16 + 8];
+        assert_eq!(centre, [want; 3], "camera at {eye}");
+    }
+}
