@@ -567,8 +567,13 @@ impl Geometry {
                             phi
                         };
                         let uv = Vec2::new((x * x + y * y).sqrt(), phi / std::f32::consts::TAU);
-                        // ∂p/∂r: the radial direction (Mitsuba's disk).
-                        (p, *n, uv, *ax * x + *ay * y)
+                        // ∂p/∂r: the radial direction (Mitsuba's disk; φ = 0 at the centre).
+                        let dpdu = if x == 0.0 && y == 0.0 {
+                            *ax
+                        } else {
+                            *ax * x + *ay * y
+                        };
+                        (p, *n, uv, dpdu)
                     }
                     ShapeGeom::Mesh { .. } => (o + d * t, -d, Vec2::ZERO, Vec3::ZERO),
                 };
