@@ -8,8 +8,8 @@
 //! Conventions (as Mitsuba 3's loaders):
 //! - OBJ texture coordinates are stored with `v` flipped (`1 - v`), PLY ones as in the file.
 //! - Normals and uvs are kept only when every face corner has one; otherwise the mesh has
-//!   none, and the tracer computes smooth (angle-weighted) vertex normals for it, as Mitsuba
-//!   does, unless the shape sets `face_normals`.
+//!   none of them. (For a mesh without normals the tracer computes smooth, angle-weighted
+//!   vertex normals, as Mitsuba does, unless the shape sets `face_normals`.)
 //! - Out-of-range or zero indices, non-finite positions and meshes without a face are errors.
 //!
 //! OBJ is read by a small parser of its own rather than the `tobj` crate: `tobj`'s errors
