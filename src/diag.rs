@@ -68,15 +68,23 @@ impl fmt::Display for ParseError {
 impl std::error::Error for ParseError {}
 
 /// Something the user could reasonably misread: evaluation goes on, the CLI prints it.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
 pub struct Warning {
     /// Character offsets of the part of the expression the warning is about, if any.
     pub span: Option<(usize, usize)>,
     pub message: String,
+    /// The name of the expression the warning is about, when it comes from compiling a set
+    /// of expressions (several may be evaluated together). Printed first:
+    /// ``expression `name`: column 4: …``.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub expression: Option<String>,
 }
 
 impl fmt::Display for Warning {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if let Some(name) = &self.expression {
+            write!(f, "expression `{name}`: ")?;
+        }
         match self.span {
             Some((s, _)) => write!(f, "column {}: {}", s + 1, self.message),
             None => write!(f, "{}", self.message),

@@ -165,7 +165,8 @@ fn eval_json_reports_every_expression() {
     assert!(
         warnings
             .iter()
-            .any(|w| w.as_str().unwrap().contains("flor")),
+            .any(|w| w.as_str().unwrap().starts_with("expression `typo`: ")
+                && w.as_str().unwrap().contains("flor")),
         "{warnings:?}"
     );
     assert!(read_exr(&out).unwrap().half);

@@ -430,11 +430,16 @@ fn reference_expressions_get_the_warnings_eval_gives() {
     let err = text(&out.stderr);
     assert_eq!(out.status.code(), Some(0), "{err}");
     assert!(
-        err.contains("warning: --reference-lpe: column 5: label `whit` is in no label table")
-            && err.contains("'mwhite'"),
+        err.contains(
+            "warning: --reference-lpe: expression `typo`: column 5: label `whit` is in no \
+             label table"
+        ) && err.contains("'mwhite'"),
         "{err}"
     );
-    assert!(err.contains("`open` can match no complete path"), "{err}");
+    assert!(
+        err.contains("expression `open`: can match no complete path"),
+        "{err}"
+    );
 }
 
 #[cfg(unix)]

@@ -303,6 +303,7 @@ impl ExprList {
             warnings.extend(p.warnings.into_iter().map(|w| Warning {
                 span: None,
                 message: format!("`{}` ({}): {w}", x.name, x.text),
+                expression: None,
             }));
             specs.push(LpeSpec {
                 name: x.name.clone(),

@@ -396,6 +396,7 @@ impl<'a> Lowerer<'a> {
             self.warnings.push(Warning {
                 span: Some((p.span.start, p.span.end)),
                 message: format!("`{shown}` matches no event over the log's labels: {WHY}"),
+                expression: None,
             });
         } else if p.terms.len() > 1 && !alts.is_empty() {
             let mut set = String::new();
@@ -409,6 +410,7 @@ impl<'a> Lowerer<'a> {
                         "`{shown}`, a member of the set `{set}`, matches no event over the \
                          log's labels: {WHY}"
                     ),
+                    expression: None,
                 });
             }
         }
@@ -543,6 +545,7 @@ impl<'a> Lowerer<'a> {
         let w = Warning {
             span: Some((r.span.start, r.span.end)),
             message,
+            expression: None,
         };
         if !self.warnings.contains(&w) {
             self.warnings.push(w);

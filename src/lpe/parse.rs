@@ -1522,6 +1522,7 @@ impl Parser<'_> {
                     self.text_of(Span::new(open, self.pos)),
                     short(&name),
                 ),
+                expression: None,
             });
         }
         Ok(terms)
@@ -1647,6 +1648,7 @@ impl Parser<'_> {
                 self.warnings.push(Warning {
                     span: Some((pat.span.start, pat.span.end)),
                     message: format!("`{}` never matches: {reason}", short(&shown)),
+                    expression: None,
                 });
             }
         }

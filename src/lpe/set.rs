@@ -398,6 +398,14 @@ impl LpeSet {
             .map_err(|LowerError::TooComplex| CompileError::TooComplex {
                 name: spec.name.clone(),
             })?;
+            // The lowerer's warnings are this expression's: name it (several expressions
+            // may be evaluated together, and a column means nothing without its text).
+            for mut w in low.warnings.drain(..) {
+                w.expression = Some(spec.name.clone());
+                if !warnings.contains(&w) {
+                    warnings.push(w);
+                }
+            }
             let (lights, light_names) = match &spec.lights {
                 Some(names) if !names.is_empty() => {
                     let mut mask = vec![false; alphabet.lights.len()];
@@ -407,10 +415,10 @@ impl LpeSet {
                             None => warnings.push(Warning {
                                 span: None,
                                 message: format!(
-                                    "light select of `{}`: the log has no light named `{n}`{}",
-                                    spec.name,
+                                    "light select: the log has no light named `{n}`{}",
                                     nearest_labels(alphabet, n)
                                 ),
+                                expression: Some(spec.name.clone()),
                             }),
                         }
                     }
@@ -424,11 +432,6 @@ impl LpeSet {
                 lights,
                 light_names,
             });
-        }
-        for w in low.warnings.drain(..) {
-            if !warnings.contains(&w) {
-                warnings.push(w);
-            }
         }
         let enc = low.encoding();
         let mut groups = Vec::new();
@@ -633,10 +636,10 @@ fn lint_satisfiable(
         warnings.push(Warning {
             span: None,
             message: format!(
-                "`{}` can match no complete path over this log's labels{selected} (a complete \
-                 path is C, then R/T/V events, then one L, O or B)",
-                spec.name
+                "can match no complete path over this log's labels{selected} (a complete path \
+                 is C, then R/T/V events, then one L, O or B)"
             ),
+            expression: Some(spec.name.clone()),
         });
         return;
     }
@@ -661,11 +664,10 @@ fn lint_satisfiable(
             warnings.push(Warning {
                 span: None,
                 message: format!(
-                    "in `{}`, the alternative `{}` can match no complete path over this \
-                     log's labels",
-                    spec.name,
+                    "the alternative `{}` can match no complete path over this log's labels",
                     crate::lpe::ast::print_regex(b, crate::lpe::Dialect::VRay)
                 ),
+                expression: Some(spec.name.clone()),
             });
         }
     }
@@ -1455,6 +1457,47 @@ mod tests {
             ),
             ev(EventType::Light, None, vec![]),
         ]))
+    }
+
+    #[test]
+    fn compile_warnings_name_their_expression() {
+        let mut a = Alphabet::new();
+        EventString::parse("C<RD'floor'><L'key'>", &mut a).unwrap();
+        let parse = |name: &str, text: &str| {
+            spec(
+                name,
+                crate::lpe::parse::parse(text, crate::lpe::Dialect::VRay)
+                    .unwrap()
+                    .expr,
+            )
+        };
+        // Both name the same unknown label at the same column: one warning each.
+        let specs = vec![
+            parse("first", "C<RD'flor'>L"),
+            parse("second", "C<RD'flor'>L"),
+            parse("fine", "C<RD'floor'>L"),
+        ];
+        let c = LpeSet::compile(&specs, &a, &CompileOptions::default()).unwrap();
+        let unknown: Vec<&Warning> = c
+            .warnings
+            .iter()
+            .filter(|w| w.message.contains("`flor` is in no label table"))
+            .collect();
+        assert_eq!(unknown.len(), 2, "{:?}", c.warnings);
+        assert_eq!(unknown[0].expression.as_deref(), Some("first"));
+        assert_eq!(unknown[1].expression.as_deref(), Some("second"));
+        let shown = unknown[1].to_string();
+        assert!(
+            shown.starts_with("expression `second`: column 5: label `flor`"),
+            "{shown}"
+        );
+        // Every compile warning names its expression (the lint too), none names `fine`.
+        for w in &c.warnings {
+            assert!(w.expression.is_some(), "{w:?}");
+            assert_ne!(w.expression.as_deref(), Some("fine"), "{w:?}");
+        }
+        let json = serde_json::to_value(unknown[0]).unwrap();
+        assert_eq!(json["expression"], "first");
     }
 
     #[test]
