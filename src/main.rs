@@ -6,7 +6,7 @@ use std::io::Write;
 mod cli;
 use std::process::ExitCode;
 
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand, ValueEnum};
 use serde::Serialize;
 
 use pathlog::diag::{ParseError, Warning};
@@ -273,7 +273,11 @@ fn bad_input(message: String) -> Failure {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let matches = Cli::command().get_matches();
+    let cli = match Cli::from_arg_matches(&matches) {
+        Ok(c) => c,
+        Err(e) => e.exit(),
+    };
     let result = match cli.command {
         Command::Check(a) => run_check(a),
         Command::Translate(a) => run_translate(a),
@@ -282,6 +286,11 @@ fn main() -> ExitCode {
         Command::Verify(a) => run_verify(a),
         Command::Eval(a) => {
             cli::exit_on_interrupt();
+            // Layers follow the command-line order of the expression options.
+            let a = match matches.subcommand_matches("eval") {
+                Some(m) => a.with_order(m),
+                None => a,
+            };
             cli::eval::run_eval(a)
         }
         Command::Index(a) => {

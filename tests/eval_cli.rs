@@ -122,7 +122,8 @@ fn eval_writes_layers_attributes_and_values() {
     assert_eq!(a["pathlog.layer.gi.lights"], "key");
     assert_eq!(a["pathlog.layer.gi.source"], "preset gi");
     assert_eq!(a["pathlog.layer.gi.expr"], "C<RD>(.+L|.*[OB])");
-    assert_eq!(a["pathlog.layers"], "direct,lpe1,key,gi,beauty");
+    // Command-line order: --preset gi came before the last --lpe.
+    assert_eq!(a["pathlog.layers"], "direct,lpe1,gi,key,beauty");
     assert_eq!(a["pathlog.log"], s(&log));
 }
 
@@ -170,6 +171,61 @@ fn eval_json_reports_every_expression() {
         "{warnings:?}"
     );
     assert!(read_exr(&out).unwrap().half);
+}
+
+#[test]
+fn layers_follow_the_command_line_order() {
+    let dir = TempDir::new("cli-layer-order");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    let file = dir.path("aovs.toml");
+    std::fs::write(
+        &file,
+        "[[lpe]]\nname = \"f1\"\nexpr = \"C<RD>L\"\n[[lpe]]\npreset = \"gi\"\nname = \"f2\"\n",
+    )
+    .unwrap();
+    let out = dir.path("o.exr");
+    let o = pathlog(&[
+        "eval",
+        "--json",
+        s(&log),
+        "--lpe-file",
+        s(&file),
+        "--lpe",
+        "C.*B=bg",
+        "--preset",
+        "lighting",
+        "--lpe",
+        "C.*L",
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    let names: Vec<&str> = v["logs"][0]["layers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l["name"].as_str().unwrap())
+        .collect();
+    let expected = ["f1", "f2", "bg", "lighting", "lpe1"];
+    assert_eq!(names, expected);
+    let img = read_exr(&out).unwrap();
+    assert_eq!(img.attributes["pathlog.layers"], expected.join(","));
+    // The text report lists them in the same order.
+    let o = pathlog(&[
+        "eval",
+        s(&log),
+        "--preset",
+        "lighting",
+        "--lpe",
+        "C.*B=bg",
+        "--out",
+        s(&out),
+    ]);
+    let text = stdout(&o);
+    let (d, b) = (text.find("  lighting").unwrap(), text.find("  bg").unwrap());
+    assert!(d < b, "{text}");
 }
 
 #[test]

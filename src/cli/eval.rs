@@ -103,7 +103,9 @@ Expressions: --lpe EXPR[=name] (default names lpe1, lpe2, … in order), --prese
 --lpe-file FILE, a TOML file of [[lpe]] entries with `name`, `expr` or `preset`, optional \
 `lights = [..]` and `dialect` (a `.json` file with the same fields works too). --lights \
 applies to every expression that has no light set of its own. Names must be EXR-layer-safe: \
-ASCII letters, digits, `_` and `-`, starting with a letter or `_`; `beauty` is reserved.\n\n\
+ASCII letters, digits, `_` and `-`, starting with a letter or `_`; `beauty` is reserved. \
+Layers (in the EXR, pathlog.layers and the report) follow the command line: --lpe, --preset \
+and --lpe-file in the order given, interleaved, a file's entries in file order.\n\n\
 Output: one single-part EXR per log with channels name.R, name.G, name.B per expression (and \
 beauty.R/G/B with --beauty, the sum of every contribution). Header string attributes: \
 pathlog.log (the source log), pathlog.layers (the layer names in order), and per layer \
@@ -182,6 +184,58 @@ pub struct EvalArgs {
     json: bool,
     #[command(flatten)]
     log: LogOpts,
+    /// Where each --lpe, --preset and --lpe-file stood on the command line, in command-line
+    /// order (set from the parsed matches by [`EvalArgs::with_order`]).
+    #[arg(skip)]
+    order: Vec<ExprArg>,
+}
+
+/// One expression argument of `eval`: which option, and its place among that option's
+/// values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum ExprArg {
+    Lpe(usize),
+    Preset(usize),
+    File(usize),
+}
+
+impl EvalArgs {
+    /// Records the command-line order of the expression options from the matches `self`
+    /// was parsed from, so that layers follow it.
+    pub fn with_order(mut self, m: &clap::ArgMatches) -> EvalArgs {
+        let mut at: Vec<(usize, ExprArg)> = Vec::new();
+        for id in ["lpes", "presets", "lpe_files"] {
+            let Some(indices) = m.indices_of(id) else {
+                continue;
+            };
+            at.extend(indices.enumerate().map(|(k, i)| {
+                let x = match id {
+                    "lpes" => ExprArg::Lpe(k),
+                    "presets" => ExprArg::Preset(k),
+                    _ => ExprArg::File(k),
+                };
+                (i, x)
+            }));
+        }
+        at.sort_by_key(|&(i, _)| i);
+        self.order = at.into_iter().map(|(_, x)| x).collect();
+        self
+    }
+
+    /// The expression options in command-line order; without recorded positions (built
+    /// without [`EvalArgs::with_order`]), every --lpe, then every --preset, then every
+    /// --lpe-file.
+    fn expr_order(&self) -> Vec<ExprArg> {
+        let n = self.lpes.len() + self.presets.len() + self.lpe_files.len();
+        if self.order.len() == n {
+            return self.order.clone();
+        }
+        (0..self.lpes.len())
+            .map(ExprArg::Lpe)
+            .chain((0..self.presets.len()).map(ExprArg::Preset))
+            .chain((0..self.lpe_files.len()).map(ExprArg::File))
+            .collect()
+    }
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -545,18 +599,18 @@ pub fn run_eval(a: EvalArgs) -> Result<(), Failure> {
     let dialect: Dialect = a.dialect.into();
     let lights = light_select(&a.lights);
     let mut list = ExprList::new();
-    for e in &a.lpes {
-        list.add_expr_arg(e, dialect, lights.clone())
-            .map_err(spec_failure)?;
-    }
-    for p in &a.presets {
-        list.add_preset_arg(p, lights.clone())
-            .map_err(spec_failure)?;
-    }
-    for f in &a.lpe_files {
-        let file = pathlog::eval::LpeFile::read(f).map_err(spec_failure)?;
-        list.add_file(&file, &f.display().to_string(), dialect, &lights)
-            .map_err(spec_failure)?;
+    // Layers follow the command line: --lpe, --preset and --lpe-file interleaved as given.
+    for x in a.expr_order() {
+        match x {
+            ExprArg::Lpe(k) => list.add_expr_arg(&a.lpes[k], dialect, lights.clone()),
+            ExprArg::Preset(k) => list.add_preset_arg(&a.presets[k], lights.clone()),
+            ExprArg::File(k) => {
+                let f = &a.lpe_files[k];
+                let file = pathlog::eval::LpeFile::read(f).map_err(spec_failure)?;
+                list.add_file(&file, &f.display().to_string(), dialect, &lights)
+            }
+        }
+        .map_err(spec_failure)?;
     }
     let (specs, parse_warnings) = list.parse().map_err(spec_failure)?;
     check_compilable(&list.items, &specs)?;
