@@ -1140,6 +1140,9 @@ fn problem_line(e: &LogError) -> String {
     }
 }
 
+/// Where a damaged log can still be read (`verify` has no `--salvage` of its own).
+const SALVAGE_HINT: &str = "(eval, explain and strings with --salvage read its intact blocks)";
+
 fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
     let shown = a.log.display().to_string();
     let mut report = VerifyJson {
@@ -1175,6 +1178,9 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
                 ));
                 for p in &v.problems {
                     text.push(format!("  {}", problem_line(p)));
+                }
+                if v.problems.iter().any(|p| p.block.is_some()) {
+                    text.push(SALVAGE_HINT.into());
                 }
             }
             let ix_path = pathlog::log::index::sidecar_path(&a.log);
@@ -1250,6 +1256,7 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
                         }
                     }
                     text.push(format!("missing pixels: {} of {pixels}", s.missing_pixels));
+                    text.push(SALVAGE_HINT.into());
                     report.blocks_checked = s.intact_blocks + s.damaged.len();
                     report.entries = reader.blocks().iter().map(|b| b.n_entries).sum();
                     report.salvage = Some(SalvageJson {

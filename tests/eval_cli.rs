@@ -1046,6 +1046,52 @@ fn golden_with_block_1_corrupt(dir: &TempDir) -> std::path::PathBuf {
 }
 
 #[test]
+fn a_log_damaged_after_its_index_was_built_still_fails_from_the_index() {
+    let dir = TempDir::new("cli-index-log-damaged");
+    let golden = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/log/golden-v1-aggregated-f32-zstd1.plog");
+    let intact = dir.path("g1.plog");
+    std::fs::copy(&golden, &intact).unwrap();
+    let o = pathlog(&["index", s(&intact)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = dir.path("g1.exr");
+    let eval = |log: &Path, extra: &[&str]| {
+        let mut args = vec!["eval", s(log), "--preset", "gi", "--out", s(&out)];
+        args.extend(extra);
+        pathlog(&args)
+    };
+    // Intact, every pixel comes from the index's sums: no log block is decoded.
+    let o = eval(&intact, &["--index", "require", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    assert_eq!(v["logs"][0]["index"]["pixels_from_log"], 0, "{v}");
+    // The log's block 1 damaged afterwards (its header, footer and index intact).
+    let log = golden_with_block_1_corrupt(&dir);
+    assert_eq!(log, intact);
+    let flat = eval(&log, &["--index", "off"]);
+    let flat_err = stderr(&flat);
+    assert_eq!(flat.status.code(), Some(1), "{flat_err}");
+    for mode in ["require", "auto"] {
+        let o = eval(&log, &["--index", mode]);
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{mode}: {e}");
+        assert!(
+            e.contains("g1.plog: block 1 at byte") && e.contains("checksum mismatch"),
+            "{mode}: {e}"
+        );
+        assert!(e.contains("--salvage"), "{mode}: {e}");
+        assert_eq!(e, flat_err, "{mode}");
+    }
+    // --salvage evaluates the intact blocks (from the log: a salvaged log has no index).
+    let o = eval(&log, &["--salvage"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    // verify says where the intact blocks can still be read.
+    let o = pathlog(&["verify", s(&log)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stdout(&o).contains("--salvage"), "{}", stdout(&o));
+}
+
+#[test]
 fn salvage_skips_a_corrupt_block_of_a_log_that_opens_strictly() {
     let dir = TempDir::new("cli-salvage-block");
     let log = golden_with_block_1_corrupt(&dir);
@@ -1053,6 +1099,22 @@ fn salvage_skips_a_corrupt_block_of_a_log_that_opens_strictly() {
     let o = pathlog(&["eval", s(&log), "--preset", "gi", "--out", s(&out)]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("checksum mismatch"), "{}", stderr(&o));
+    // Found while reading, the damage gets the hint a log that does not open gets.
+    assert!(stderr(&o).contains("--salvage evaluates"), "{}", stderr(&o));
+    for cmd in ["explain", "strings"] {
+        let o = pathlog(&[cmd, s(&log), "--preset", "gi"]);
+        assert_eq!(o.status.code(), Some(1), "{cmd}");
+        assert!(
+            stderr(&o).contains("checksum mismatch"),
+            "{cmd}: {}",
+            stderr(&o)
+        );
+        assert!(
+            stderr(&o).contains("--salvage evaluates"),
+            "{cmd}: {}",
+            stderr(&o)
+        );
+    }
     let o = eval_salvage_json(&log, &out);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");

@@ -389,12 +389,38 @@ fn open_log(path: &Path, salvage: bool) -> Result<(LogReader, Option<SalvageRepo
     }
 }
 
+const SALVAGE_HINT: &str =
+    "(if the log is damaged or unfinished, --salvage evaluates its intact blocks)";
+
 fn open_failure(e: &LogError, salvage: bool) -> String {
     // A file that cannot be read at all (missing, a folder, no permission) is not damaged.
     if salvage || matches!(e.kind, LogErrorKind::Io(_)) {
         e.to_string()
     } else {
-        format!("{e}\n(if the log is damaged or unfinished, --salvage evaluates its intact blocks)")
+        format!("{e}\n{SALVAGE_HINT}")
+    }
+}
+
+/// An evaluation's error; a damaged block of the log (found only when read: a checksum
+/// mismatch, a block that does not decode) gets the `--salvage` hint, as a log that does
+/// not open does. An index's damage gets none: salvage reads logs, not indexes.
+fn pass_failure(e: &EvalError, reader: &LogReader, salvage: bool) -> String {
+    match e {
+        EvalError::Log(le)
+            if !salvage
+                && le.block.is_some()
+                && le.path.as_deref() == Some(&*reader.path().display().to_string())
+                && !matches!(
+                    le.kind,
+                    LogErrorKind::Io(_)
+                        | LogErrorKind::Usage(_)
+                        | LogErrorKind::Cancelled
+                        | LogErrorKind::StaleIndex(_)
+                ) =>
+        {
+            format!("{e}\n{SALVAGE_HINT}")
+        }
+        _ => e.to_string(),
     }
 }
 
@@ -800,7 +826,7 @@ fn eval_one(
         }
         None => eval::evaluate(&reader, &prepared.set, &eval_opts),
     }
-    .map_err(|e| e.to_string())?;
+    .map_err(|e| pass_failure(&e, &reader, a.log.salvage))?;
     let eval_seconds = t_eval.elapsed().as_secs_f64();
     let t_write = Instant::now();
 
@@ -1113,7 +1139,7 @@ pub fn run_explain(a: ExplainArgs) -> Result<(), Failure> {
     )
     .map_err(|e| match e {
         EvalError::Usage { .. } => bad_input(e.to_string()),
-        other => eval_failure(&other),
+        other => failure(pass_failure(&other, &reader, a.opts.salvage)),
     })?;
     let missing = salvage_missing(&reader);
     let mut out = std::io::stdout().lock();
@@ -1256,8 +1282,8 @@ pub fn run_strings(a: StringsArgs) -> Result<(), Failure> {
     let matches = prepared
         .as_ref()
         .map(|p| NodeMatches::build(&p.set, reader.trie()));
-    let totals =
-        eval::node_totals(&reader, None, a.opts.normalise()).map_err(|e| eval_failure(&e))?;
+    let totals = eval::node_totals(&reader, None, a.opts.normalise())
+        .map_err(|e| failure(pass_failure(&e, &reader, a.opts.salvage)))?;
     let report = eval::strings(
         &reader,
         &totals,

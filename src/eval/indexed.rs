@@ -439,6 +439,10 @@ pub fn evaluate_indexed(
                 opts.normalise,
             ));
         }
+        // The index's sums stand for the log's entries, which are not decoded here: the
+        // log block's checksum is still checked, so a log damaged since the index was built
+        // fails as it does without the index (and `--salvage` reads its intact blocks).
+        reader.check_block(b)?;
         match &iv.nodes {
             NodeColumn::U16(ks) => indexed_block(
                 reader,
