@@ -107,7 +107,9 @@ even be opened (a truncated file, a damaged index or footer), it is salvaged: th
 that are still intact are listed with their pixel ranges, and the number of pixels lost.\n\n\
 A path-space index beside the log (`LOG.pidx`) is checked too, against the log. It is derived \
 data: a stale or damaged index is reported as a warning (`index.ok` false in --json) and does \
-not change the exit status; rebuild it with `pathlog index` or delete it.",
+not change the exit status; rebuild it with `pathlog index` or delete it. In --json, `index` \
+is always there: {path, ok, problems} for a checked index, null when none was checked (no \
+LOG.pidx, or a log that does not open, which an index cannot be checked against).",
         after_help = "Examples:\n  pathlog verify frame.plog\n  pathlog verify --json frame.plog\n\n\
 Exit status: 0 intact, 1 damaged or unreadable, 2 malformed command line."
     )]
@@ -1120,8 +1122,9 @@ struct VerifyJson {
     open_error: Option<ProblemJson>,
     salvage: Option<SalvageJson>,
     salvage_error: Option<ProblemJson>,
-    /// The path-space index next to the log, when there is one.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    /// The path-space index next to the log: always present, `null` when none was checked
+    /// (there is no `LOG.pidx`, or the log does not open strictly, so it cannot be checked
+    /// against it).
     index: Option<IndexVerifyJson>,
 }
 

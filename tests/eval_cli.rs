@@ -862,6 +862,11 @@ fn index_is_built_used_by_eval_and_ignored_when_stale() {
     };
     let e = require_fails("x.exr");
     assert!(e.contains("r.plog.pidx"), "{e}");
+    // verify --json: `index` is there, null, when there is no index.
+    let o = pathlog(&["verify", "--json", s(&log)]);
+    assert_eq!(o.status.code(), Some(0));
+    let j: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("json");
+    assert!(j.get("index").is_some_and(|i| i.is_null()), "{j}");
 
     // Build it (text and JSON reports).
     let o = pathlog(&["index", s(&log), "--depth", "2"]);
@@ -901,6 +906,17 @@ fn index_is_built_used_by_eval_and_ignored_when_stale() {
     let o = pathlog(&["verify", s(&log)]);
     assert!(o.status.success(), "{}", stdout(&o));
     assert!(stdout(&o).contains("index ok"), "{}", stdout(&o));
+    let o = pathlog(&["verify", "--json", s(&log)]);
+    let j: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("json");
+    assert_eq!(j["index"]["ok"], true, "{j}");
+    assert!(
+        j["index"]["path"]
+            .as_str()
+            .unwrap()
+            .ends_with("r.plog.pidx"),
+        "{j}"
+    );
+    assert_eq!(j["index"]["problems"], serde_json::json!([]), "{j}");
 
     // The log rewritten: the index is stale, `auto` warns and goes on, `require` fails.
     coherent_log(7, 5, 1).write(&log);
