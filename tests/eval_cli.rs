@@ -1108,6 +1108,52 @@ fn a_log_damaged_after_its_index_was_built_still_fails_from_the_index() {
 }
 
 #[test]
+fn explain_and_strings_say_when_non_finite_entries_were_skipped() {
+    let dir = TempDir::new("cli-nonfinite");
+    let golden = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/log/golden-v1-aggregated-f32-zstd1.plog");
+    let o = pathlog(&[
+        "eval",
+        "--json",
+        s(&golden),
+        "--lpe",
+        "C.*L",
+        "--out",
+        s(&dir.path("g.exr")),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    let skipped = v["logs"][0]["nonfinite_skipped"].as_u64().unwrap();
+    assert!(skipped > 0, "the golden log has NaN/inf entries");
+    let note = format!("warning: {skipped} non-finite (NaN/inf) entries were skipped");
+    let tiny = dir.path("tiny.plog");
+    tiny_log(&tiny);
+    for cmd in [
+        &["explain", "--lpe", "C.*L"][..],
+        &["strings", "--lpe", "C.*L"],
+        &["strings"],
+    ] {
+        let run = |log: &Path, json: bool| {
+            let mut args = vec![cmd[0], s(log)];
+            args.extend(&cmd[1..]);
+            if json {
+                args.push("--json");
+            }
+            let o = pathlog(&args);
+            assert!(o.status.success(), "{cmd:?}: {}", stderr(&o));
+            stdout(&o)
+        };
+        let text = run(&golden, false);
+        assert!(text.contains(&note), "{cmd:?}: {text}");
+        let j: serde_json::Value = serde_json::from_str(&run(&golden, true)).expect("JSON");
+        assert_eq!(j["nonfinite_skipped"], skipped, "{cmd:?}");
+        // A log without them says nothing.
+        let text = run(&tiny, false);
+        assert!(!text.contains("non-finite"), "{cmd:?}: {text}");
+    }
+}
+
+#[test]
 fn salvage_skips_a_corrupt_block_of_a_log_that_opens_strictly() {
     let dir = TempDir::new("cli-salvage-block");
     let log = golden_with_block_1_corrupt(&dir);

@@ -295,7 +295,9 @@ sample, summed over the area's pixels), luminance energy, share of the area's to
 whether the expression matches. For a string that does not match: the event where the \
 expression failed (the first event after which no completion can match) and what the \
 expression could accept there instead. A summary line gives the energy captured against \
-the total and the strings matched against the total.\n\n\
+the total and the strings matched against the total; a warning follows when non-finite \
+(NaN/inf) entries were skipped (as in eval, they are in no figure; `nonfinite_skipped` in \
+--json).\n\n\
 --region X0,Y0,X1,Y1 has exclusive ends, like a crop window: 0,0,2,2 is four pixels. \
 Paths are printed in LPE notation; pass one to `pathlog check --explain` to explore it.",
     after_help = "Examples:\n  pathlog explain frame.plog --lpe 'C<RD>L' --pixel 120,88\n  \
@@ -329,7 +331,9 @@ pub struct ExplainArgs {
 #[command(
     long_about = "List the distinct event strings of a log with their total energy (Rec. 709 \
 luminance of the summed mean-per-sample RGB), share and entry counts; with --lpe or \
---preset only the strings the expression matches (with the captured share).",
+--preset only the strings the expression matches (with the captured share). Non-finite \
+(NaN/inf) entries are in no figure: a warning line counts them when there are any \
+(`nonfinite_skipped` in --json).",
     after_help = "Examples:\n  pathlog strings frame.plog --top 10\n  \
 pathlog strings frame.plog --lpe 'C<RD>.+L' --sort count\n  \
 pathlog strings frame.plog --sort length --json\n\n\
@@ -1005,6 +1009,19 @@ fn report_text(log: &Path, r: &Result<LogOutcome, String>, items: &[NamedExpr], 
 }
 
 /// `missing: N pixels (WHY); pixel ids a..=b, …` (the first 8 ranges).
+/// The note of explain and strings (as eval's) when non-finite entries were skipped.
+fn nonfinite_line(out: &mut impl Write, skipped: u64) {
+    if skipped > 0 {
+        let _ = writeln!(
+            out,
+            "warning: {skipped} non-finite (NaN/inf) entr{} skipped; no figure above \
+             contains {}",
+            if skipped == 1 { "y was" } else { "ies were" },
+            if skipped == 1 { "it" } else { "them" }
+        );
+    }
+}
+
 fn missing_line(missing: &MissingPixels, why: &str) -> String {
     let ranges: Vec<String> = missing
         .ranges
@@ -1251,6 +1268,7 @@ pub fn run_explain(a: ExplainArgs) -> Result<(), Failure> {
         "captured {share:.2}% of the energy ({:.4e} of {:.4e}); {} of {} strings matched",
         ex.captured_energy, ex.total_energy, ex.strings_matched, ex.strings
     );
+    nonfinite_line(&mut out, ex.nonfinite_skipped);
     if let Some(m) = &missing {
         let _ = writeln!(out, "{}", missing_line(m, "not in the figures above"));
     }
@@ -1357,6 +1375,7 @@ pub fn run_strings(a: StringsArgs) -> Result<(), Failure> {
             );
         }
     }
+    nonfinite_line(&mut out, report.nonfinite_skipped);
     if let Some(m) = &missing {
         let _ = writeln!(out, "{}", missing_line(m, "not in the figures above"));
     }

@@ -66,6 +66,8 @@ pub struct AreaExplanation {
     pub strings: u64,
     /// Of those, how many the expression matches.
     pub strings_matched: u64,
+    /// Non-finite (NaN/inf) entries in the area, skipped: in no energy or RGB figure.
+    pub nonfinite_skipped: u64,
     /// The expression matches no complete path over the log's labels at all.
     pub matches_nothing: bool,
     /// The strings, by energy (largest first), at most `top`.
@@ -183,6 +185,7 @@ pub fn explain_area(
         captured_energy,
         strings,
         strings_matched,
+        nonfinite_skipped: totals.nonfinite.iter().sum(),
         matches_nothing,
         rows,
     })

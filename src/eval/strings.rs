@@ -181,6 +181,9 @@ pub struct StringsReport {
     pub strings: u64,
     pub energy: f64,
     pub entries: u64,
+    /// Non-finite (NaN/inf) entries, skipped: in no energy or RGB figure (all strings, with
+    /// an expression or not).
+    pub nonfinite_skipped: u64,
     /// With an expression: strings it matches, and their energy.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub matched_strings: Option<u64>,
@@ -268,6 +271,7 @@ pub fn strings(
         strings: strings_count,
         energy: total_energy,
         entries,
+        nonfinite_skipped: totals.nonfinite.iter().sum(),
         matched_strings: filter.map(|_| ms),
         matched_energy: filter.map(|_| me),
         rows,
