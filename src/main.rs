@@ -684,7 +684,7 @@ fn policy_name(p: ValuePolicy) -> &'static str {
 fn error_kind_name(k: &LogErrorKind) -> &'static str {
     match k {
         LogErrorKind::Io(_) => "io",
-        LogErrorKind::BadMagic => "bad_magic",
+        LogErrorKind::BadMagic { .. } => "bad_magic",
         LogErrorKind::UnknownVersion(_) => "unknown_version",
         LogErrorKind::Truncated { .. } => "truncated",
         LogErrorKind::BadCrc { .. } => "bad_crc",
@@ -832,8 +832,10 @@ fn per_entry(bytes: u64, entries: u64) -> Option<f64> {
 fn run_info(a: InfoArgs) -> Result<(), Failure> {
     let reader = LogReader::open(&a.log).map_err(|e| {
         let mut f = log_failure(&e);
-        f.message
-            .push_str("\n(run `pathlog verify` on it for a full report)");
+        if !e.kind.is_wrong_file() {
+            f.message
+                .push_str("\n(run `pathlog verify` on it for a full report)");
+        }
         if a.json {
             let message = f.message.trim_start_matches("error: ");
             cli::print_json_open_error("path", &a.log, message);
@@ -1139,6 +1141,9 @@ struct IndexVerifyJson {
 fn problem_line(e: &LogError) -> String {
     match e.block {
         Some(b) => format!("block {b} at byte {}: {}", e.offset, e.kind),
+        // Not a log at all: what it starts with says it all, without a byte position.
+        None if e.kind.is_wrong_file() => e.kind.to_string(),
+        None if matches!(e.kind, LogErrorKind::Io(_)) && e.offset == 0 => e.kind.to_string(),
         None => format!("at byte {}: {}", e.offset, e.kind),
     }
 }
@@ -1224,8 +1229,15 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
             }
             report.open_error = Some(ProblemJson::from(&e));
             text.push(format!("FAILED: {shown}: {}", problem_line(&e)));
-            match LogReader::open_salvage(&a.log) {
-                Ok((reader, s)) => {
+            // A file that is no log at all has nothing to salvage: no attempt, no noise.
+            let salvaged = if e.kind.is_wrong_file() {
+                None
+            } else {
+                Some(LogReader::open_salvage(&a.log))
+            };
+            match salvaged {
+                None => {}
+                Some(Ok((reader, s))) => {
                     let pixels = reader.header().counts.pixels;
                     text.push(format!(
                         "salvage: {} intact block{}, footer and index {}",
@@ -1278,7 +1290,7 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
                         pixels,
                     });
                 }
-                Err(e) => {
+                Some(Err(e)) => {
                     text.push(format!("salvage impossible: {}", problem_line(&e)));
                     report.salvage_error = Some(ProblemJson::from(&e));
                 }
@@ -1297,11 +1309,16 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
             let _ = writeln!(out, "{line}");
         }
     }
+    let not_a_log = matches!(&report.open_error, Some(p) if p.kind == "bad_magic");
     if report.ok {
         Ok(())
     } else {
         Err(Failure {
-            message: format!("error: {shown} is damaged"),
+            message: if not_a_log {
+                format!("error: {shown} is not a pathlog log")
+            } else {
+                format!("error: {shown} is damaged")
+            },
             bad_input: false,
         })
     }

@@ -1289,6 +1289,62 @@ fn a_missing_log_gets_no_salvage_hint() {
 }
 
 #[test]
+fn a_file_that_is_not_a_log_says_what_it_starts_with_and_gets_no_salvage_hint() {
+    let dir = TempDir::new("cli-not-a-log");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    let exr = dir.path("tiny.exr");
+    let o = pathlog(&["eval", s(&log), "--lpe", "C.*L", "--out", s(&exr)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let empty = dir.path("empty.plog");
+    std::fs::write(&empty, b"").unwrap();
+    let readme = Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md");
+    let out = dir.path("x.exr");
+    let cases: [(&Path, &str); 3] = [
+        (&exr, "not a pathlog log (file starts with 76 2f 31 01"),
+        (&readme, "not a pathlog log (file starts with \""),
+        (&empty, "not a pathlog log (the file is empty)"),
+    ];
+    for (file, says) in cases {
+        let runs = [
+            pathlog(&["eval", s(file), "--lpe", "C.*L", "--out", s(&out)]),
+            pathlog(&["explain", s(file), "--lpe", "C.*L"]),
+            pathlog(&["strings", s(file)]),
+            pathlog(&["info", s(file)]),
+            pathlog(&["index", s(file)]),
+        ];
+        for o in runs {
+            let e = stderr(&o);
+            assert_eq!(o.status.code(), Some(1), "{e}");
+            assert!(e.contains(says), "{e}");
+            assert!(!e.contains("at byte"), "{e}");
+            assert!(!e.contains("salvage"), "{e}");
+            assert!(!e.contains("pathlog verify"), "{e}");
+        }
+        let o = pathlog(&["verify", s(file)]);
+        assert_eq!(o.status.code(), Some(1));
+        let text = stdout(&o);
+        assert!(text.contains(says), "{text}");
+        assert!(
+            !text.contains("at byte") && !text.contains("salvage"),
+            "{text}"
+        );
+        assert!(
+            stderr(&o).contains("is not a pathlog log"),
+            "{}",
+            stderr(&o)
+        );
+    }
+    // A log cut inside its header is a log, truncated, that salvage cannot read either.
+    let cut = dir.path("cut.plog");
+    std::fs::write(&cut, &std::fs::read(&log).unwrap()[..100]).unwrap();
+    let o = pathlog(&["eval", s(&cut), "--lpe", "C.*L", "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("truncated"), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("--salvage"), "{}", stderr(&o));
+}
+
+#[test]
 fn every_command_prints_json_when_its_log_cannot_be_opened() {
     let dir = TempDir::new("cli-json-open-error");
     let none = dir.path("none.plog");

@@ -721,7 +721,7 @@ fn flip_every_byte(spec: &Spec) {
                 assert_eq!(e.path.as_deref(), Some(p.to_str().unwrap()), "{ctx}");
                 assert!(e.offset < good.len() as u64, "{ctx}: {e}");
                 if i < 8 {
-                    assert_eq!(e.kind, LogErrorKind::BadMagic, "{ctx}");
+                    assert!(e.kind.is_wrong_file(), "{ctx}: {e}");
                 } else if i < 12 {
                     assert!(
                         is_kind(e, |k| matches!(k, LogErrorKind::UnknownVersion(_))),
@@ -841,11 +841,12 @@ fn truncation_at_every_offset() {
     for cut in 0..good.len() {
         std::fs::write(&p, &good[..cut]).unwrap();
         let e = LogReader::open(&p).unwrap_err();
+        // Cut to nothing, the file is no log at all; any other cut is a truncated log.
         assert!(
             matches!(
                 e.kind,
                 LogErrorKind::Truncated { .. } | LogErrorKind::Inconsistent(_)
-            ),
+            ) || (cut == 0 && e.kind.is_wrong_file()),
             "cut at {cut}: {e}"
         );
         let cut = cut as u64;
@@ -853,7 +854,8 @@ fn truncation_at_every_offset() {
             Err(e) => {
                 assert!(cut < g.blocks[0].0, "cut at {cut}: {e}");
                 assert!(
-                    matches!(e.kind, LogErrorKind::Truncated { .. }),
+                    matches!(e.kind, LogErrorKind::Truncated { .. })
+                        || (cut == 0 && e.kind.is_wrong_file()),
                     "cut at {cut}: {e}"
                 );
             }
@@ -1316,9 +1318,15 @@ fn unknown_versions_and_foreign_files() {
     );
     let e =
         LogReader::open(dir.write("png.plog", b"\x89PNG\r\n\x1a\n0000000000000000")).unwrap_err();
-    assert_eq!(e.kind, LogErrorKind::BadMagic);
+    assert!(e.kind.is_wrong_file(), "{e}");
+    assert!(
+        e.to_string().ends_with(
+            "png.plog: not a pathlog log (file starts with 89 50 4e 47 0d 0a 1a 0a: a PNG image)"
+        ),
+        "{e}"
+    );
     let e = LogReader::open(dir.write("empty.plog", b"")).unwrap_err();
-    assert!(matches!(e.kind, LogErrorKind::Truncated { .. }));
+    assert!(e.kind.is_wrong_file(), "{e}");
     let e = LogReader::open(dir.write("short.plog", &bytes[..100])).unwrap_err();
     assert!(matches!(e.kind, LogErrorKind::Truncated { .. }), "{e}");
     // Bytes appended after the footer: no footer at the end.
@@ -1709,7 +1717,12 @@ fn verify_exit_codes_and_reports() {
     let junk = dir.write("junk.plog", b"hello, world");
     let o = pathlog(&["verify", junk.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(1));
-    assert!(stdout(&o).contains("bad magic"), "{}", stdout(&o));
+    assert!(
+        stdout(&o).contains("not a pathlog log (file starts with \"hello, w\")"),
+        "{}",
+        stdout(&o)
+    );
+    assert!(!stdout(&o).contains("salvage"), "{}", stdout(&o));
     // A missing file: exit 1. A malformed command line: exit 2.
     let o = pathlog(&["verify", dir.path("nope.plog").to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(1));

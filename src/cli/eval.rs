@@ -396,9 +396,15 @@ fn open_log(path: &Path, salvage: bool) -> Result<(LogReader, Option<SalvageRepo
 const SALVAGE_HINT: &str =
     "(if the log is damaged or unfinished, --salvage evaluates its intact blocks)";
 
-fn open_failure(e: &LogError, salvage: bool) -> String {
-    // A file that cannot be read at all (missing, a folder, no permission) is not damaged.
-    if salvage || matches!(e.kind, LogErrorKind::Io(_)) {
+fn open_failure(path: &Path, e: &LogError, salvage: bool) -> String {
+    // A file that cannot be read at all (missing, a folder, no permission) is not damaged;
+    // one that is no log at all (an EXR, an empty file) has nothing to salvage; nor has a
+    // log whose header is lost. The hint is given only where salvage would read something.
+    if salvage
+        || matches!(e.kind, LogErrorKind::Io(_))
+        || e.kind.is_wrong_file()
+        || LogReader::open_salvage(path).is_err()
+    {
         e.to_string()
     } else {
         format!("{e}\n{SALVAGE_HINT}")
@@ -431,7 +437,7 @@ fn pass_failure(e: &EvalError, reader: &LogReader, salvage: bool) -> String {
 /// The failure of explain and strings when the log cannot be opened (with `json`, also
 /// printed as a JSON object).
 fn open_error(log: &Path, e: &LogError, salvage: bool, json: bool) -> Failure {
-    let message = open_failure(e, salvage);
+    let message = open_failure(log, e, salvage);
     if json {
         super::print_json_open_error("log", log, &message);
     }
@@ -766,7 +772,7 @@ fn eval_one(
 ) -> Result<LogOutcome, String> {
     let t0 = Instant::now();
     let (reader, _salvage) =
-        open_log(log, a.log.salvage).map_err(|e| open_failure(&e, a.log.salvage))?;
+        open_log(log, a.log.salvage).map_err(|e| open_failure(log, &e, a.log.salvage))?;
     let log_name = log.display().to_string();
     let prepared =
         eval::compile_for(specs, reader.alphabet(), &log_name).map_err(|e| e.to_string())?;

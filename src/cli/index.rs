@@ -99,9 +99,11 @@ pub fn run_index(a: IndexArgs) -> Result<(), Failure> {
         let reader = match LogReader::open(log) {
             Ok(r) => r,
             Err(e) => {
-                let row = fail(format!(
-                    "{e}\n(run `pathlog verify` on it for a full report)"
-                ));
+                let row = fail(if e.kind.is_wrong_file() {
+                    e.to_string()
+                } else {
+                    format!("{e}\n(run `pathlog verify` on it for a full report)")
+                });
                 if !a.json {
                     eprintln!("error: {}", row.error.as_deref().unwrap_or(""));
                 }

@@ -7,8 +7,10 @@ use std::fmt;
 pub enum LogErrorKind {
     /// An I/O error (message of the OS error).
     Io(String),
-    /// The file does not begin with the pathlog magic.
-    BadMagic,
+    /// The file does not begin with the pathlog magic (of a log, or of an index): it is
+    /// no such file at all. `found` holds its first bytes (at most 8; none for an empty
+    /// file), `what` names the kind of file expected (`"log"` or `"index"`).
+    BadMagic { what: &'static str, found: Vec<u8> },
     /// A format version this reader does not know.
     UnknownVersion(u32),
     /// The file ends before a structure it announces.
@@ -83,7 +85,9 @@ impl fmt::Display for LogErrorKind {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             LogErrorKind::Io(m) => write!(f, "I/O error: {m}"),
-            LogErrorKind::BadMagic => write!(f, "not a pathlog log (bad magic)"),
+            LogErrorKind::BadMagic { what, found } => {
+                write!(f, "not a pathlog {what} ({})", describe_start(found))
+            }
             LogErrorKind::UnknownVersion(v) => {
                 write!(
                     f,
@@ -116,14 +120,67 @@ impl fmt::Display for LogErrorKind {
     }
 }
 
+/// What a file that is not the pathlog file expected starts with, in words: its first bytes
+/// (as text when they are printable ASCII, else in hex), and what kind of file they mark
+/// when it is a common one.
+fn describe_start(found: &[u8]) -> String {
+    if found.is_empty() {
+        return "the file is empty".into();
+    }
+    let known: &[(&[u8], &str)] = &[
+        (b"PATHLOG\0", "a pathlog log"),
+        (b"PLOGIDX\0", "a path-space index: give its log"),
+        (&[0x76, 0x2f, 0x31, 0x01], "an OpenEXR image"),
+        (b"\x89PNG", "a PNG image"),
+        (&[0xff, 0xd8, 0xff], "a JPEG image"),
+        (b"PK\x03\x04", "a zip archive"),
+        (&[0x28, 0xb5, 0x2f, 0xfd], "a zstd stream"),
+        (&[0x1f, 0x8b], "a gzip stream"),
+        (b"<?xml", "an XML document"),
+        (b"\x7fELF", "an executable"),
+    ];
+    let printable = found
+        .iter()
+        .filter(|&&c| c.is_ascii_graphic() || c == b' ')
+        .count();
+    let shown = if printable * 2 >= found.len() {
+        format!("\"{}\"", found.escape_ascii())
+    } else {
+        found
+            .iter()
+            .map(|c| format!("{c:02x}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    let kind = known
+        .iter()
+        .find(|(m, _)| found.starts_with(m))
+        .map_or(String::new(), |(_, k)| format!(": {k}"));
+    format!("file starts with {shown}{kind}")
+}
+
+impl LogErrorKind {
+    /// Whether the file is not the kind of file expected at all (no pathlog magic): nothing
+    /// in it can be salvaged or verified.
+    pub fn is_wrong_file(&self) -> bool {
+        matches!(self, LogErrorKind::BadMagic { .. })
+    }
+}
+
 impl fmt::Display for LogError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         if let Some(p) = &self.path {
             write!(f, "{p}: ")?;
         }
         match (&self.kind, self.block) {
-            // A misuse of an API has no place in a file: no byte position.
-            (LogErrorKind::Usage(_) | LogErrorKind::Cancelled, None) => write!(f, "{}", self.kind),
+            // A misuse of an API has no place in a file: no byte position; a file that is
+            // not a pathlog file at all is named by what it starts with.
+            (
+                LogErrorKind::Usage(_) | LogErrorKind::Cancelled | LogErrorKind::BadMagic { .. },
+                None,
+            ) => write!(f, "{}", self.kind),
+            // The file could not be opened or mapped: no position in it either.
+            (LogErrorKind::Io(_), None) if self.offset == 0 => write!(f, "{}", self.kind),
             (_, Some(b)) => write!(f, "block {b} at byte {}: {}", self.offset, self.kind),
             (_, None) => write!(f, "at byte {}: {}", self.offset, self.kind),
         }

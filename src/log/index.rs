@@ -530,8 +530,14 @@ impl IndexReader {
         LogError,
     > {
         let n = b.len().min(8);
-        if b[..n] != INDEX_MAGIC[..n] {
-            return Err(LogError::new(LogErrorKind::BadMagic, 0));
+        if n == 0 || b[..n] != INDEX_MAGIC[..n] {
+            return Err(LogError::new(
+                LogErrorKind::BadMagic {
+                    what: "index",
+                    found: b[..n].to_vec(),
+                },
+                0,
+            ));
         }
         let min = ALIGN + FOOTER_LEN as u64;
         if (b.len() as u64) < min {

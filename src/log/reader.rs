@@ -211,8 +211,16 @@ fn truncated(needed: u64, available: u64, offset: u64) -> LogError {
 /// Checks the magic and the version of the preamble.
 fn check_preamble(b: &[u8]) -> Result<(), LogError> {
     let n = b.len().min(MAGIC.len());
-    if b[..n] != MAGIC[..n] {
-        return Err(LogError::new(LogErrorKind::BadMagic, 0));
+    // An empty file is no log either (a log is written under a temporary name and renamed
+    // when whole: an unfinished one still has its preamble).
+    if n == 0 || b[..n] != MAGIC[..n] {
+        return Err(LogError::new(
+            LogErrorKind::BadMagic {
+                what: "log",
+                found: b[..n].to_vec(),
+            },
+            0,
+        ));
     }
     if b.len() < PREAMBLE_LEN {
         return Err(truncated(PREAMBLE_LEN as u64, b.len() as u64, 0));
@@ -1966,17 +1974,31 @@ mod tests {
 
     #[test]
     fn short_and_foreign_files() {
+        // An empty file is no log (the writer renames a log into place with its preamble).
+        let e = LogReader::parse_strict(b"").unwrap_err();
         assert_eq!(
-            LogReader::parse_strict(b"").unwrap_err().kind,
-            LogErrorKind::Truncated {
-                needed: PREAMBLE_LEN as u64,
-                available: 0
+            e.kind,
+            LogErrorKind::BadMagic {
+                what: "log",
+                found: Vec::new()
             }
         );
+        assert_eq!(e.to_string(), "not a pathlog log (the file is empty)");
+        let e = LogReader::parse_strict(b"GIF89a......").unwrap_err();
+        assert!(e.kind.is_wrong_file(), "{e}");
+        // What the file starts with, without a byte position.
         assert_eq!(
-            LogReader::parse_strict(b"GIF89a......").unwrap_err().kind,
-            LogErrorKind::BadMagic
+            e.to_string(),
+            "not a pathlog log (file starts with \"GIF89a..\")"
         );
+        let e = LogReader::parse_strict(b"v/1\x01\x02\0\0\0channels").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "not a pathlog log (file starts with 76 2f 31 01 02 00 00 00: an OpenEXR image)"
+        );
+        // A log cut inside its preamble is a truncated log, not a foreign file.
+        let e = LogReader::parse_strict(b"PATHL").unwrap_err();
+        assert!(matches!(e.kind, LogErrorKind::Truncated { .. }), "{e}");
         let mut b = build(BlockCodec::Raw, ColourCodec::F32, LogMode::Aggregated).bytes;
         b[8] = 2;
         assert_eq!(
