@@ -10,7 +10,8 @@
 //! - [`lpe`]: parse, compile to DFAs, boolean operations, presets, a reference matcher;
 //! - [`log`]: the path-log format (writer and reader), knows nothing of LPEs;
 //! - [`eval`]: re-binning a log into images, explain, batch; uses `lpe` and `log`;
-//! - [`trace`]: the path tracer, writes through `log`'s public writer API.
+//! - `trace` (the `trace` feature, on by default): the path tracer, writes through `log`'s
+//!   public writer API.
 //!
 //! The library never prints or exits; only the `pathlog` binary does.
 #![deny(

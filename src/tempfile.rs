@@ -120,8 +120,9 @@ impl Temporary {
     ///
     /// # Errors
     /// The error of the first attempt that failed other than by the name being taken,
-    /// naming the temporary file; `AlreadyExists` if [`MAX_ATTEMPTS`] names are all taken;
-    /// `InvalidInput` if `target` has no file name; `Interrupted` once [`remove_all`] ran.
+    /// naming the temporary file; `AlreadyExists` if `MAX_ATTEMPTS` (1000) names are all
+    /// taken; `InvalidInput` if `target` has no file name; `Interrupted` once [`remove_all`]
+    /// ran.
     pub fn create(
         target: &Path,
         kind: &str,

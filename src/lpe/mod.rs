@@ -8,8 +8,8 @@
 //! - [`set`]: many expressions → multi-pattern dense DFAs with size-limit fallback,
 //!   boolean combination, light select, stepping, explain;
 //! - [`presets`]: V-Ray's presets by name;
-//! - [`reference`]: a direct matcher on the AST (sets of positions, no automata) that shares
-//!   no code with the DFAs.
+//! - [`reference`](mod@reference): a direct matcher on the AST (sets of positions, no
+//!   automata) that shares no code with the DFAs.
 
 pub mod ast;
 pub mod compile;

@@ -25,7 +25,7 @@ pub fn matches(expr: &PathExpr, path: &[Event], alphabet: &Alphabet) -> bool {
     path_expr(expr, path, alphabet)
 }
 
-/// Like [`matches`], with a light select applied to the whole expression's result: if
+/// Like [`matches()`], with a light select applied to the whole expression's result: if
 /// `lights` is `Some` and non-empty, a path whose last event is `L` counts only if its
 /// light's name is in `lights` (an `L` event without a light name is in no set); paths
 /// ending in `O` or `B` are never filtered. `None` or an empty set means all lights.
