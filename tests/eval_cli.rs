@@ -174,6 +174,22 @@ fn eval_json_reports_every_expression() {
 }
 
 #[test]
+fn explain_and_strings_warnings_name_the_expression_by_its_text() {
+    let dir = TempDir::new("cli-one-warning");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    for cmd in ["explain", "strings"] {
+        let o = pathlog(&[cmd, s(&log), "--lpe", "C<RD'flor'>L"]);
+        assert!(o.status.success(), "{cmd}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains("warning: expression `C<RD'flor'>L`: column 5: label `flor`"),
+            "{cmd}: {}",
+            stderr(&o)
+        );
+    }
+}
+
+#[test]
 fn layers_follow_the_command_line_order() {
     let dir = TempDir::new("cli-layer-order");
     let log = dir.path("tiny.plog");

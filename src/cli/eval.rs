@@ -510,7 +510,17 @@ fn compile_one(
         EvalError::Compile { .. } => bad_input(e.to_string()),
         other => eval_failure(&other),
     })?;
-    warnings.extend(prepared.warnings.iter().cloned());
+    // explain and strings take one expression the user did not name (its internal name
+    // is `lpe`): its warnings name it by its text, as `check` does; a preset by its name.
+    warnings.extend(prepared.warnings.iter().cloned().map(|mut w| {
+        if let Some(x) = list.items.iter().find(|x| {
+            w.expression.as_deref() == Some(&*x.name)
+                && matches!(x.source, pathlog::eval::ExprSource::Expr(_))
+        }) {
+            w.expression = Some(x.text.clone());
+        }
+        w
+    }));
     print_warnings(&warnings);
     Ok((specs, prepared))
 }
