@@ -1351,6 +1351,10 @@ fn a_file_that_is_not_a_log_says_what_it_starts_with_and_gets_no_salvage_hint() 
             stderr(&o)
         );
     }
+    // An expression given where a log is expected is taken for a log: said so.
+    let o = pathlog(&["eval", s(&exr), "C.*L", "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--lpe 'C.*L'"), "{}", stderr(&o));
     // A log cut inside its header is a log, truncated, that salvage cannot read either.
     let cut = dir.path("cut.plog");
     std::fs::write(&cut, &std::fs::read(&log).unwrap()[..100]).unwrap();

@@ -658,6 +658,21 @@ pub fn run_eval(a: EvalArgs) -> Result<(), Failure> {
         }
         .map_err(spec_failure)?;
     }
+    if list.items.is_empty() {
+        // `pathlog eval frame.plog 'C.*L'`: the expression was taken for a second log.
+        if let Some(text) = a
+            .logs
+            .iter()
+            .filter(|l| !l.exists())
+            .filter_map(|l| l.to_str())
+            .find(|t| pathlog::lpe::parse::parse(t, dialect).is_ok())
+        {
+            return Err(bad_input(format!(
+                "no expressions given: `{text}` is no file but reads as an expression; \
+                 expressions are given with --lpe: --lpe '{text}'"
+            )));
+        }
+    }
     let (specs, parse_warnings) = list.parse().map_err(spec_failure)?;
     check_compilable(&list.items, &specs)?;
     if let Some(0) = a.jobs {
