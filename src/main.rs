@@ -6,7 +6,7 @@ use std::io::Write;
 mod cli;
 use std::process::ExitCode;
 
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand, ValueEnum};
 use serde::Serialize;
 
 use pathlog::diag::{ParseError, Warning};
@@ -107,7 +107,9 @@ even be opened (a truncated file, a damaged index or footer), it is salvaged: th
 that are still intact are listed with their pixel ranges, and the number of pixels lost.\n\n\
 A path-space index beside the log (`LOG.pidx`) is checked too, against the log. It is derived \
 data: a stale or damaged index is reported as a warning (`index.ok` false in --json) and does \
-not change the exit status; rebuild it with `pathlog index` or delete it.",
+not change the exit status; rebuild it with `pathlog index` or delete it. In --json, `index` \
+is always there: {path, ok, problems} for a checked index, null when none was checked (no \
+LOG.pidx, or a log that does not open, which an index cannot be checked against).",
         after_help = "Examples:\n  pathlog verify frame.plog\n  pathlog verify --json frame.plog\n\n\
 Exit status: 0 intact, 1 damaged or unreadable, 2 malformed command line."
     )]
@@ -273,7 +275,11 @@ fn bad_input(message: String) -> Failure {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let matches = Cli::command().get_matches();
+    let cli = match Cli::from_arg_matches(&matches) {
+        Ok(c) => c,
+        Err(e) => e.exit(),
+    };
     let result = match cli.command {
         Command::Check(a) => run_check(a),
         Command::Translate(a) => run_translate(a),
@@ -282,6 +288,11 @@ fn main() -> ExitCode {
         Command::Verify(a) => run_verify(a),
         Command::Eval(a) => {
             cli::exit_on_interrupt();
+            // Layers follow the command-line order of the expression options.
+            let a = match matches.subcommand_matches("eval") {
+                Some(m) => a.with_order(m),
+                None => a,
+            };
             cli::eval::run_eval(a)
         }
         Command::Index(a) => {
@@ -673,7 +684,7 @@ fn policy_name(p: ValuePolicy) -> &'static str {
 fn error_kind_name(k: &LogErrorKind) -> &'static str {
     match k {
         LogErrorKind::Io(_) => "io",
-        LogErrorKind::BadMagic => "bad_magic",
+        LogErrorKind::BadMagic { .. } => "bad_magic",
         LogErrorKind::UnknownVersion(_) => "unknown_version",
         LogErrorKind::Truncated { .. } => "truncated",
         LogErrorKind::BadCrc { .. } => "bad_crc",
@@ -821,8 +832,10 @@ fn per_entry(bytes: u64, entries: u64) -> Option<f64> {
 fn run_info(a: InfoArgs) -> Result<(), Failure> {
     let reader = LogReader::open(&a.log).map_err(|e| {
         let mut f = log_failure(&e);
-        f.message
-            .push_str("\n(run `pathlog verify` on it for a full report)");
+        if !e.kind.is_wrong_file() {
+            f.message
+                .push_str("\n(run `pathlog verify` on it for a full report)");
+        }
         if a.json {
             let message = f.message.trim_start_matches("error: ");
             cli::print_json_open_error("path", &a.log, message);
@@ -1111,8 +1124,9 @@ struct VerifyJson {
     open_error: Option<ProblemJson>,
     salvage: Option<SalvageJson>,
     salvage_error: Option<ProblemJson>,
-    /// The path-space index next to the log, when there is one.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    /// The path-space index next to the log: always present, `null` when none was checked
+    /// (there is no `LOG.pidx`, or the log does not open strictly, so it cannot be checked
+    /// against it).
     index: Option<IndexVerifyJson>,
 }
 
@@ -1127,9 +1141,15 @@ struct IndexVerifyJson {
 fn problem_line(e: &LogError) -> String {
     match e.block {
         Some(b) => format!("block {b} at byte {}: {}", e.offset, e.kind),
+        // Not a log at all: what it starts with says it all, without a byte position.
+        None if e.kind.is_wrong_file() => e.kind.to_string(),
+        None if matches!(e.kind, LogErrorKind::Io(_)) && e.offset == 0 => e.kind.to_string(),
         None => format!("at byte {}: {}", e.offset, e.kind),
     }
 }
+
+/// Where a damaged log can still be read (`verify` has no `--salvage` of its own).
+const SALVAGE_HINT: &str = "(eval, explain and strings with --salvage read its intact blocks)";
 
 fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
     let shown = a.log.display().to_string();
@@ -1166,6 +1186,9 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
                 ));
                 for p in &v.problems {
                     text.push(format!("  {}", problem_line(p)));
+                }
+                if v.problems.iter().any(|p| p.block.is_some()) {
+                    text.push(SALVAGE_HINT.into());
                 }
             }
             let ix_path = pathlog::log::index::sidecar_path(&a.log);
@@ -1206,8 +1229,15 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
             }
             report.open_error = Some(ProblemJson::from(&e));
             text.push(format!("FAILED: {shown}: {}", problem_line(&e)));
-            match LogReader::open_salvage(&a.log) {
-                Ok((reader, s)) => {
+            // A file that is no log at all has nothing to salvage: no attempt, no noise.
+            let salvaged = if e.kind.is_wrong_file() {
+                None
+            } else {
+                Some(LogReader::open_salvage(&a.log))
+            };
+            match salvaged {
+                None => {}
+                Some(Ok((reader, s))) => {
                     let pixels = reader.header().counts.pixels;
                     text.push(format!(
                         "salvage: {} intact block{}, footer and index {}",
@@ -1241,6 +1271,7 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
                         }
                     }
                     text.push(format!("missing pixels: {} of {pixels}", s.missing_pixels));
+                    text.push(SALVAGE_HINT.into());
                     report.blocks_checked = s.intact_blocks + s.damaged.len();
                     report.entries = reader.blocks().iter().map(|b| b.n_entries).sum();
                     report.salvage = Some(SalvageJson {
@@ -1259,7 +1290,7 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
                         pixels,
                     });
                 }
-                Err(e) => {
+                Some(Err(e)) => {
                     text.push(format!("salvage impossible: {}", problem_line(&e)));
                     report.salvage_error = Some(ProblemJson::from(&e));
                 }
@@ -1278,11 +1309,16 @@ fn run_verify(a: VerifyArgs) -> Result<(), Failure> {
             let _ = writeln!(out, "{line}");
         }
     }
+    let not_a_log = matches!(&report.open_error, Some(p) if p.kind == "bad_magic");
     if report.ok {
         Ok(())
     } else {
         Err(Failure {
-            message: format!("error: {shown} is damaged"),
+            message: if not_a_log {
+                format!("error: {shown} is not a pathlog log")
+            } else {
+                format!("error: {shown} is damaged")
+            },
             bad_input: false,
         })
     }

@@ -122,7 +122,8 @@ fn eval_writes_layers_attributes_and_values() {
     assert_eq!(a["pathlog.layer.gi.lights"], "key");
     assert_eq!(a["pathlog.layer.gi.source"], "preset gi");
     assert_eq!(a["pathlog.layer.gi.expr"], "C<RD>(.+L|.*[OB])");
-    assert_eq!(a["pathlog.layers"], "direct,lpe1,key,gi,beauty");
+    // Command-line order: --preset gi came before the last --lpe.
+    assert_eq!(a["pathlog.layers"], "direct,lpe1,gi,key,beauty");
     assert_eq!(a["pathlog.log"], s(&log));
 }
 
@@ -165,10 +166,82 @@ fn eval_json_reports_every_expression() {
     assert!(
         warnings
             .iter()
-            .any(|w| w.as_str().unwrap().contains("flor")),
+            .any(|w| w.as_str().unwrap().starts_with("expression `typo`: ")
+                && w.as_str().unwrap().contains("flor")),
         "{warnings:?}"
     );
     assert!(read_exr(&out).unwrap().half);
+}
+
+#[test]
+fn explain_and_strings_warnings_name_the_expression_by_its_text() {
+    let dir = TempDir::new("cli-one-warning");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    for cmd in ["explain", "strings"] {
+        let o = pathlog(&[cmd, s(&log), "--lpe", "C<RD'flor'>L"]);
+        assert!(o.status.success(), "{cmd}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains("warning: expression `C<RD'flor'>L`: column 5: label `flor`"),
+            "{cmd}: {}",
+            stderr(&o)
+        );
+    }
+}
+
+#[test]
+fn layers_follow_the_command_line_order() {
+    let dir = TempDir::new("cli-layer-order");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    let file = dir.path("aovs.toml");
+    std::fs::write(
+        &file,
+        "[[lpe]]\nname = \"f1\"\nexpr = \"C<RD>L\"\n[[lpe]]\npreset = \"gi\"\nname = \"f2\"\n",
+    )
+    .unwrap();
+    let out = dir.path("o.exr");
+    let o = pathlog(&[
+        "eval",
+        "--json",
+        s(&log),
+        "--lpe-file",
+        s(&file),
+        "--lpe",
+        "C.*B=bg",
+        "--preset",
+        "lighting",
+        "--lpe",
+        "C.*L",
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    let names: Vec<&str> = v["logs"][0]["layers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l["name"].as_str().unwrap())
+        .collect();
+    let expected = ["f1", "f2", "bg", "lighting", "lpe1"];
+    assert_eq!(names, expected);
+    let img = read_exr(&out).unwrap();
+    assert_eq!(img.attributes["pathlog.layers"], expected.join(","));
+    // The text report lists them in the same order.
+    let o = pathlog(&[
+        "eval",
+        s(&log),
+        "--preset",
+        "lighting",
+        "--lpe",
+        "C.*B=bg",
+        "--out",
+        s(&out),
+    ]);
+    let text = stdout(&o);
+    let (d, b) = (text.find("  lighting").unwrap(), text.find("  bg").unwrap());
+    assert!(d < b, "{text}");
 }
 
 #[test]
@@ -805,6 +878,11 @@ fn index_is_built_used_by_eval_and_ignored_when_stale() {
     };
     let e = require_fails("x.exr");
     assert!(e.contains("r.plog.pidx"), "{e}");
+    // verify --json: `index` is there, null, when there is no index.
+    let o = pathlog(&["verify", "--json", s(&log)]);
+    assert_eq!(o.status.code(), Some(0));
+    let j: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("json");
+    assert!(j.get("index").is_some_and(|i| i.is_null()), "{j}");
 
     // Build it (text and JSON reports).
     let o = pathlog(&["index", s(&log), "--depth", "2"]);
@@ -844,6 +922,17 @@ fn index_is_built_used_by_eval_and_ignored_when_stale() {
     let o = pathlog(&["verify", s(&log)]);
     assert!(o.status.success(), "{}", stdout(&o));
     assert!(stdout(&o).contains("index ok"), "{}", stdout(&o));
+    let o = pathlog(&["verify", "--json", s(&log)]);
+    let j: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("json");
+    assert_eq!(j["index"]["ok"], true, "{j}");
+    assert!(
+        j["index"]["path"]
+            .as_str()
+            .unwrap()
+            .ends_with("r.plog.pidx"),
+        "{j}"
+    );
+    assert_eq!(j["index"]["problems"], serde_json::json!([]), "{j}");
 
     // The log rewritten: the index is stale, `auto` warns and goes on, `require` fails.
     coherent_log(7, 5, 1).write(&log);
@@ -989,6 +1078,98 @@ fn golden_with_block_1_corrupt(dir: &TempDir) -> std::path::PathBuf {
 }
 
 #[test]
+fn a_log_damaged_after_its_index_was_built_still_fails_from_the_index() {
+    let dir = TempDir::new("cli-index-log-damaged");
+    let golden = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/log/golden-v1-aggregated-f32-zstd1.plog");
+    let intact = dir.path("g1.plog");
+    std::fs::copy(&golden, &intact).unwrap();
+    let o = pathlog(&["index", s(&intact)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = dir.path("g1.exr");
+    let eval = |log: &Path, extra: &[&str]| {
+        let mut args = vec!["eval", s(log), "--preset", "gi", "--out", s(&out)];
+        args.extend(extra);
+        pathlog(&args)
+    };
+    // Intact, every pixel comes from the index's sums: no log block is decoded.
+    let o = eval(&intact, &["--index", "require", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    assert_eq!(v["logs"][0]["index"]["pixels_from_log"], 0, "{v}");
+    // The log's block 1 damaged afterwards (its header, footer and index intact).
+    let log = golden_with_block_1_corrupt(&dir);
+    assert_eq!(log, intact);
+    let flat = eval(&log, &["--index", "off"]);
+    let flat_err = stderr(&flat);
+    assert_eq!(flat.status.code(), Some(1), "{flat_err}");
+    for mode in ["require", "auto"] {
+        let o = eval(&log, &["--index", mode]);
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{mode}: {e}");
+        assert!(
+            e.contains("g1.plog: block 1 at byte") && e.contains("checksum mismatch"),
+            "{mode}: {e}"
+        );
+        assert!(e.contains("--salvage"), "{mode}: {e}");
+        assert_eq!(e, flat_err, "{mode}");
+    }
+    // --salvage evaluates the intact blocks (from the log: a salvaged log has no index).
+    let o = eval(&log, &["--salvage"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    // verify says where the intact blocks can still be read.
+    let o = pathlog(&["verify", s(&log)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stdout(&o).contains("--salvage"), "{}", stdout(&o));
+}
+
+#[test]
+fn explain_and_strings_say_when_non_finite_entries_were_skipped() {
+    let dir = TempDir::new("cli-nonfinite");
+    let golden = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/log/golden-v1-aggregated-f32-zstd1.plog");
+    let o = pathlog(&[
+        "eval",
+        "--json",
+        s(&golden),
+        "--lpe",
+        "C.*L",
+        "--out",
+        s(&dir.path("g.exr")),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    let skipped = v["logs"][0]["nonfinite_skipped"].as_u64().unwrap();
+    assert!(skipped > 0, "the golden log has NaN/inf entries");
+    let note = format!("warning: {skipped} non-finite (NaN/inf) entries were skipped");
+    let tiny = dir.path("tiny.plog");
+    tiny_log(&tiny);
+    for cmd in [
+        &["explain", "--lpe", "C.*L"][..],
+        &["strings", "--lpe", "C.*L"],
+        &["strings"],
+    ] {
+        let run = |log: &Path, json: bool| {
+            let mut args = vec![cmd[0], s(log)];
+            args.extend(&cmd[1..]);
+            if json {
+                args.push("--json");
+            }
+            let o = pathlog(&args);
+            assert!(o.status.success(), "{cmd:?}: {}", stderr(&o));
+            stdout(&o)
+        };
+        let text = run(&golden, false);
+        assert!(text.contains(&note), "{cmd:?}: {text}");
+        let j: serde_json::Value = serde_json::from_str(&run(&golden, true)).expect("JSON");
+        assert_eq!(j["nonfinite_skipped"], skipped, "{cmd:?}");
+        // A log without them says nothing.
+        let text = run(&tiny, false);
+        assert!(!text.contains("non-finite"), "{cmd:?}: {text}");
+    }
+}
+
+#[test]
 fn salvage_skips_a_corrupt_block_of_a_log_that_opens_strictly() {
     let dir = TempDir::new("cli-salvage-block");
     let log = golden_with_block_1_corrupt(&dir);
@@ -996,6 +1177,22 @@ fn salvage_skips_a_corrupt_block_of_a_log_that_opens_strictly() {
     let o = pathlog(&["eval", s(&log), "--preset", "gi", "--out", s(&out)]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("checksum mismatch"), "{}", stderr(&o));
+    // Found while reading, the damage gets the hint a log that does not open gets.
+    assert!(stderr(&o).contains("--salvage evaluates"), "{}", stderr(&o));
+    for cmd in ["explain", "strings"] {
+        let o = pathlog(&[cmd, s(&log), "--preset", "gi"]);
+        assert_eq!(o.status.code(), Some(1), "{cmd}");
+        assert!(
+            stderr(&o).contains("checksum mismatch"),
+            "{cmd}: {}",
+            stderr(&o)
+        );
+        assert!(
+            stderr(&o).contains("--salvage evaluates"),
+            "{cmd}: {}",
+            stderr(&o)
+        );
+    }
     let o = eval_salvage_json(&log, &out);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
@@ -1105,6 +1302,66 @@ fn a_missing_log_gets_no_salvage_hint() {
     let o = pathlog(&["strings", s(&cut)]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("--salvage"), "{}", stderr(&o));
+}
+
+#[test]
+fn a_file_that_is_not_a_log_says_what_it_starts_with_and_gets_no_salvage_hint() {
+    let dir = TempDir::new("cli-not-a-log");
+    let log = dir.path("tiny.plog");
+    tiny_log(&log);
+    let exr = dir.path("tiny.exr");
+    let o = pathlog(&["eval", s(&log), "--lpe", "C.*L", "--out", s(&exr)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let empty = dir.path("empty.plog");
+    std::fs::write(&empty, b"").unwrap();
+    let readme = Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md");
+    let out = dir.path("x.exr");
+    let cases: [(&Path, &str); 3] = [
+        (&exr, "not a pathlog log (file starts with 76 2f 31 01"),
+        (&readme, "not a pathlog log (file starts with \""),
+        (&empty, "not a pathlog log (the file is empty)"),
+    ];
+    for (file, says) in cases {
+        let runs = [
+            pathlog(&["eval", s(file), "--lpe", "C.*L", "--out", s(&out)]),
+            pathlog(&["explain", s(file), "--lpe", "C.*L"]),
+            pathlog(&["strings", s(file)]),
+            pathlog(&["info", s(file)]),
+            pathlog(&["index", s(file)]),
+        ];
+        for o in runs {
+            let e = stderr(&o);
+            assert_eq!(o.status.code(), Some(1), "{e}");
+            assert!(e.contains(says), "{e}");
+            assert!(!e.contains("at byte"), "{e}");
+            assert!(!e.contains("salvage"), "{e}");
+            assert!(!e.contains("pathlog verify"), "{e}");
+        }
+        let o = pathlog(&["verify", s(file)]);
+        assert_eq!(o.status.code(), Some(1));
+        let text = stdout(&o);
+        assert!(text.contains(says), "{text}");
+        assert!(
+            !text.contains("at byte") && !text.contains("salvage"),
+            "{text}"
+        );
+        assert!(
+            stderr(&o).contains("is not a pathlog log"),
+            "{}",
+            stderr(&o)
+        );
+    }
+    // An expression given where a log is expected is taken for a log: said so.
+    let o = pathlog(&["eval", s(&exr), "C.*L", "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--lpe 'C.*L'"), "{}", stderr(&o));
+    // A log cut inside its header is a log, truncated, that salvage cannot read either.
+    let cut = dir.path("cut.plog");
+    std::fs::write(&cut, &std::fs::read(&log).unwrap()[..100]).unwrap();
+    let o = pathlog(&["eval", s(&cut), "--lpe", "C.*L", "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("truncated"), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("--salvage"), "{}", stderr(&o));
 }
 
 #[test]

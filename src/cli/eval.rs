@@ -103,7 +103,9 @@ Expressions: --lpe EXPR[=name] (default names lpe1, lpe2, … in order), --prese
 --lpe-file FILE, a TOML file of [[lpe]] entries with `name`, `expr` or `preset`, optional \
 `lights = [..]` and `dialect` (a `.json` file with the same fields works too). --lights \
 applies to every expression that has no light set of its own. Names must be EXR-layer-safe: \
-ASCII letters, digits, `_` and `-`, starting with a letter or `_`; `beauty` is reserved.\n\n\
+ASCII letters, digits, `_` and `-`, starting with a letter or `_`; `beauty` is reserved. \
+Layers (in the EXR, pathlog.layers and the report) follow the command line: --lpe, --preset \
+and --lpe-file in the order given, interleaved, a file's entries in file order.\n\n\
 Output: one single-part EXR per log with channels name.R, name.G, name.B per expression (and \
 beauty.R/G/B with --beauty, the sum of every contribution). Header string attributes: \
 pathlog.log (the source log), pathlog.layers (the layer names in order), and per layer \
@@ -182,6 +184,58 @@ pub struct EvalArgs {
     json: bool,
     #[command(flatten)]
     log: LogOpts,
+    /// Where each --lpe, --preset and --lpe-file stood on the command line, in command-line
+    /// order (set from the parsed matches by [`EvalArgs::with_order`]).
+    #[arg(skip)]
+    order: Vec<ExprArg>,
+}
+
+/// One expression argument of `eval`: which option, and its place among that option's
+/// values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum ExprArg {
+    Lpe(usize),
+    Preset(usize),
+    File(usize),
+}
+
+impl EvalArgs {
+    /// Records the command-line order of the expression options from the matches `self`
+    /// was parsed from, so that layers follow it.
+    pub fn with_order(mut self, m: &clap::ArgMatches) -> EvalArgs {
+        let mut at: Vec<(usize, ExprArg)> = Vec::new();
+        for id in ["lpes", "presets", "lpe_files"] {
+            let Some(indices) = m.indices_of(id) else {
+                continue;
+            };
+            at.extend(indices.enumerate().map(|(k, i)| {
+                let x = match id {
+                    "lpes" => ExprArg::Lpe(k),
+                    "presets" => ExprArg::Preset(k),
+                    _ => ExprArg::File(k),
+                };
+                (i, x)
+            }));
+        }
+        at.sort_by_key(|&(i, _)| i);
+        self.order = at.into_iter().map(|(_, x)| x).collect();
+        self
+    }
+
+    /// The expression options in command-line order; without recorded positions (built
+    /// without [`EvalArgs::with_order`]), every --lpe, then every --preset, then every
+    /// --lpe-file.
+    fn expr_order(&self) -> Vec<ExprArg> {
+        let n = self.lpes.len() + self.presets.len() + self.lpe_files.len();
+        if self.order.len() == n {
+            return self.order.clone();
+        }
+        (0..self.lpes.len())
+            .map(ExprArg::Lpe)
+            .chain((0..self.presets.len()).map(ExprArg::Preset))
+            .chain((0..self.lpe_files.len()).map(ExprArg::File))
+            .collect()
+    }
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -241,7 +295,9 @@ sample, summed over the area's pixels), luminance energy, share of the area's to
 whether the expression matches. For a string that does not match: the event where the \
 expression failed (the first event after which no completion can match) and what the \
 expression could accept there instead. A summary line gives the energy captured against \
-the total and the strings matched against the total.\n\n\
+the total and the strings matched against the total; a warning follows when non-finite \
+(NaN/inf) entries were skipped (as in eval, they are in no figure; `nonfinite_skipped` in \
+--json).\n\n\
 --region X0,Y0,X1,Y1 has exclusive ends, like a crop window: 0,0,2,2 is four pixels. \
 Paths are printed in LPE notation; pass one to `pathlog check --explain` to explore it.",
     after_help = "Examples:\n  pathlog explain frame.plog --lpe 'C<RD>L' --pixel 120,88\n  \
@@ -275,7 +331,9 @@ pub struct ExplainArgs {
 #[command(
     long_about = "List the distinct event strings of a log with their total energy (Rec. 709 \
 luminance of the summed mean-per-sample RGB), share and entry counts; with --lpe or \
---preset only the strings the expression matches (with the captured share).",
+--preset only the strings the expression matches (with the captured share). Non-finite \
+(NaN/inf) entries are in no figure: a warning line counts them when there are any \
+(`nonfinite_skipped` in --json).",
     after_help = "Examples:\n  pathlog strings frame.plog --top 10\n  \
 pathlog strings frame.plog --lpe 'C<RD>.+L' --sort count\n  \
 pathlog strings frame.plog --sort length --json\n\n\
@@ -335,19 +393,51 @@ fn open_log(path: &Path, salvage: bool) -> Result<(LogReader, Option<SalvageRepo
     }
 }
 
-fn open_failure(e: &LogError, salvage: bool) -> String {
-    // A file that cannot be read at all (missing, a folder, no permission) is not damaged.
-    if salvage || matches!(e.kind, LogErrorKind::Io(_)) {
+const SALVAGE_HINT: &str =
+    "(if the log is damaged or unfinished, --salvage evaluates its intact blocks)";
+
+fn open_failure(path: &Path, e: &LogError, salvage: bool) -> String {
+    // A file that cannot be read at all (missing, a folder, no permission) is not damaged;
+    // one that is no log at all (an EXR, an empty file) has nothing to salvage; nor has a
+    // log whose header is lost. The hint is given only where salvage would read something.
+    if salvage
+        || matches!(e.kind, LogErrorKind::Io(_))
+        || e.kind.is_wrong_file()
+        || LogReader::open_salvage(path).is_err()
+    {
         e.to_string()
     } else {
-        format!("{e}\n(if the log is damaged or unfinished, --salvage evaluates its intact blocks)")
+        format!("{e}\n{SALVAGE_HINT}")
+    }
+}
+
+/// An evaluation's error; a damaged block of the log (found only when read: a checksum
+/// mismatch, a block that does not decode) gets the `--salvage` hint, as a log that does
+/// not open does. An index's damage gets none: salvage reads logs, not indexes.
+fn pass_failure(e: &EvalError, reader: &LogReader, salvage: bool) -> String {
+    match e {
+        EvalError::Log(le)
+            if !salvage
+                && le.block.is_some()
+                && le.path.as_deref() == Some(&*reader.path().display().to_string())
+                && !matches!(
+                    le.kind,
+                    LogErrorKind::Io(_)
+                        | LogErrorKind::Usage(_)
+                        | LogErrorKind::Cancelled
+                        | LogErrorKind::StaleIndex(_)
+                ) =>
+        {
+            format!("{e}\n{SALVAGE_HINT}")
+        }
+        _ => e.to_string(),
     }
 }
 
 /// The failure of explain and strings when the log cannot be opened (with `json`, also
 /// printed as a JSON object).
 fn open_error(log: &Path, e: &LogError, salvage: bool, json: bool) -> Failure {
-    let message = open_failure(e, salvage);
+    let message = open_failure(log, e, salvage);
     if json {
         super::print_json_open_error("log", log, &message);
     }
@@ -420,7 +510,17 @@ fn compile_one(
         EvalError::Compile { .. } => bad_input(e.to_string()),
         other => eval_failure(&other),
     })?;
-    warnings.extend(prepared.warnings.iter().cloned());
+    // explain and strings take one expression the user did not name (its internal name
+    // is `lpe`): its warnings name it by its text, as `check` does; a preset by its name.
+    warnings.extend(prepared.warnings.iter().cloned().map(|mut w| {
+        if let Some(x) = list.items.iter().find(|x| {
+            w.expression.as_deref() == Some(&*x.name)
+                && matches!(x.source, pathlog::eval::ExprSource::Expr(_))
+        }) {
+            w.expression = Some(x.text.clone());
+        }
+        w
+    }));
     print_warnings(&warnings);
     Ok((specs, prepared))
 }
@@ -545,18 +645,33 @@ pub fn run_eval(a: EvalArgs) -> Result<(), Failure> {
     let dialect: Dialect = a.dialect.into();
     let lights = light_select(&a.lights);
     let mut list = ExprList::new();
-    for e in &a.lpes {
-        list.add_expr_arg(e, dialect, lights.clone())
-            .map_err(spec_failure)?;
+    // Layers follow the command line: --lpe, --preset and --lpe-file interleaved as given.
+    for x in a.expr_order() {
+        match x {
+            ExprArg::Lpe(k) => list.add_expr_arg(&a.lpes[k], dialect, lights.clone()),
+            ExprArg::Preset(k) => list.add_preset_arg(&a.presets[k], lights.clone()),
+            ExprArg::File(k) => {
+                let f = &a.lpe_files[k];
+                let file = pathlog::eval::LpeFile::read(f).map_err(spec_failure)?;
+                list.add_file(&file, &f.display().to_string(), dialect, &lights)
+            }
+        }
+        .map_err(spec_failure)?;
     }
-    for p in &a.presets {
-        list.add_preset_arg(p, lights.clone())
-            .map_err(spec_failure)?;
-    }
-    for f in &a.lpe_files {
-        let file = pathlog::eval::LpeFile::read(f).map_err(spec_failure)?;
-        list.add_file(&file, &f.display().to_string(), dialect, &lights)
-            .map_err(spec_failure)?;
+    if list.items.is_empty() {
+        // `pathlog eval frame.plog 'C.*L'`: the expression was taken for a second log.
+        if let Some(text) = a
+            .logs
+            .iter()
+            .filter(|l| !l.exists())
+            .filter_map(|l| l.to_str())
+            .find(|t| pathlog::lpe::parse::parse(t, dialect).is_ok())
+        {
+            return Err(bad_input(format!(
+                "no expressions given: `{text}` is no file but reads as an expression; \
+                 expressions are given with --lpe: --lpe '{text}'"
+            )));
+        }
     }
     let (specs, parse_warnings) = list.parse().map_err(spec_failure)?;
     check_compilable(&list.items, &specs)?;
@@ -682,7 +797,7 @@ fn eval_one(
 ) -> Result<LogOutcome, String> {
     let t0 = Instant::now();
     let (reader, _salvage) =
-        open_log(log, a.log.salvage).map_err(|e| open_failure(&e, a.log.salvage))?;
+        open_log(log, a.log.salvage).map_err(|e| open_failure(log, &e, a.log.salvage))?;
     let log_name = log.display().to_string();
     let prepared =
         eval::compile_for(specs, reader.alphabet(), &log_name).map_err(|e| e.to_string())?;
@@ -746,7 +861,7 @@ fn eval_one(
         }
         None => eval::evaluate(&reader, &prepared.set, &eval_opts),
     }
-    .map_err(|e| e.to_string())?;
+    .map_err(|e| pass_failure(&e, &reader, a.log.salvage))?;
     let eval_seconds = t_eval.elapsed().as_secs_f64();
     let t_write = Instant::now();
 
@@ -925,6 +1040,19 @@ fn report_text(log: &Path, r: &Result<LogOutcome, String>, items: &[NamedExpr], 
 }
 
 /// `missing: N pixels (WHY); pixel ids a..=b, …` (the first 8 ranges).
+/// The note of explain and strings (as eval's) when non-finite entries were skipped.
+fn nonfinite_line(out: &mut impl Write, skipped: u64) {
+    if skipped > 0 {
+        let _ = writeln!(
+            out,
+            "warning: {skipped} non-finite (NaN/inf) entr{} skipped; no figure above \
+             contains {}",
+            if skipped == 1 { "y was" } else { "ies were" },
+            if skipped == 1 { "it" } else { "them" }
+        );
+    }
+}
+
 fn missing_line(missing: &MissingPixels, why: &str) -> String {
     let ranges: Vec<String> = missing
         .ranges
@@ -1059,7 +1187,7 @@ pub fn run_explain(a: ExplainArgs) -> Result<(), Failure> {
     )
     .map_err(|e| match e {
         EvalError::Usage { .. } => bad_input(e.to_string()),
-        other => eval_failure(&other),
+        other => failure(pass_failure(&other, &reader, a.opts.salvage)),
     })?;
     let missing = salvage_missing(&reader);
     let mut out = std::io::stdout().lock();
@@ -1171,6 +1299,7 @@ pub fn run_explain(a: ExplainArgs) -> Result<(), Failure> {
         "captured {share:.2}% of the energy ({:.4e} of {:.4e}); {} of {} strings matched",
         ex.captured_energy, ex.total_energy, ex.strings_matched, ex.strings
     );
+    nonfinite_line(&mut out, ex.nonfinite_skipped);
     if let Some(m) = &missing {
         let _ = writeln!(out, "{}", missing_line(m, "not in the figures above"));
     }
@@ -1202,8 +1331,8 @@ pub fn run_strings(a: StringsArgs) -> Result<(), Failure> {
     let matches = prepared
         .as_ref()
         .map(|p| NodeMatches::build(&p.set, reader.trie()));
-    let totals =
-        eval::node_totals(&reader, None, a.opts.normalise()).map_err(|e| eval_failure(&e))?;
+    let totals = eval::node_totals(&reader, None, a.opts.normalise())
+        .map_err(|e| failure(pass_failure(&e, &reader, a.opts.salvage)))?;
     let report = eval::strings(
         &reader,
         &totals,
@@ -1277,6 +1406,7 @@ pub fn run_strings(a: StringsArgs) -> Result<(), Failure> {
             );
         }
     }
+    nonfinite_line(&mut out, report.nonfinite_skipped);
     if let Some(m) = &missing {
         let _ = writeln!(out, "{}", missing_line(m, "not in the figures above"));
     }
