@@ -1077,8 +1077,12 @@ fn golden_with_block_1_corrupt(dir: &TempDir) -> std::path::PathBuf {
     p
 }
 
+/// A log block damaged after the index was built: the indexed pass does not read the blocks
+/// whose pixels the index decides (their sums were made from the intact block), so an
+/// expression the index decides gives the intact log's image; one that needs the damaged
+/// block's entries fails as without the index, naming the block, with the --salvage hint.
 #[test]
-fn a_log_damaged_after_its_index_was_built_still_fails_from_the_index() {
+fn a_log_damaged_after_its_index_was_built() {
     let dir = TempDir::new("cli-index-log-damaged");
     let golden = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/data/log/golden-v1-aggregated-f32-zstd1.plog");
@@ -1087,37 +1091,54 @@ fn a_log_damaged_after_its_index_was_built_still_fails_from_the_index() {
     let o = pathlog(&["index", s(&intact)]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = dir.path("g1.exr");
-    let eval = |log: &Path, extra: &[&str]| {
-        let mut args = vec!["eval", s(log), "--preset", "gi", "--out", s(&out)];
+    let eval = |log: &Path, expr: &str, extra: &[&str]| {
+        let mut args = vec!["eval", s(log), "--lpe", expr, "--out", s(&out)];
         args.extend(extra);
         pathlog(&args)
     };
-    // Intact, every pixel comes from the index's sums: no log block is decoded.
-    let o = eval(&intact, &["--index", "require", "--json"]);
+    // Intact: `C.*L` comes from the index's sums alone; `C.+<RD>L` reads the log for some
+    // pixels (the index is 2 events deep).
+    let o = eval(&intact, "C.*L", &["--index", "require", "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
     assert_eq!(v["logs"][0]["index"]["pixels_from_log"], 0, "{v}");
+    let image_intact = std::fs::read(&out).unwrap();
+    let o = eval(&intact, "C.+<RD>L", &["--index", "require", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON");
+    assert!(
+        v["logs"][0]["index"]["pixels_from_log"].as_u64().unwrap() > 0,
+        "{v}"
+    );
+
     // The log's block 1 damaged afterwards (its header, footer and index intact).
     let log = golden_with_block_1_corrupt(&dir);
     assert_eq!(log, intact);
-    let flat = eval(&log, &["--index", "off"]);
+    let flat = eval(&log, "C.*L", &["--index", "off"]);
     let flat_err = stderr(&flat);
     assert_eq!(flat.status.code(), Some(1), "{flat_err}");
-    for mode in ["require", "auto"] {
-        let o = eval(&log, &["--index", mode]);
-        let e = stderr(&o);
-        assert_eq!(o.status.code(), Some(1), "{mode}: {e}");
-        assert!(
-            e.contains("g1.plog: block 1 at byte") && e.contains("checksum mismatch"),
-            "{mode}: {e}"
-        );
-        assert!(e.contains("--salvage"), "{mode}: {e}");
-        assert_eq!(e, flat_err, "{mode}");
-    }
+    assert!(
+        flat_err.contains("g1.plog: block 1 at byte") && flat_err.contains("checksum mismatch"),
+        "{flat_err}"
+    );
+    assert!(flat_err.contains("--salvage"), "{flat_err}");
+    // From the index: the intact log's image, byte for byte.
+    let o = eval(&log, "C.*L", &["--index", "require"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(std::fs::read(&out).unwrap() == image_intact);
+    // Needing block 1's entries: the error of the flat pass.
+    let o = eval(&log, "C.+<RD>L", &["--index", "require"]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains("g1.plog: block 1 at byte") && e.contains("checksum mismatch"),
+        "{e}"
+    );
+    assert!(e.contains("--salvage"), "{e}");
     // --salvage evaluates the intact blocks (from the log: a salvaged log has no index).
-    let o = eval(&log, &["--salvage"]);
+    let o = eval(&log, "C.*L", &["--salvage"]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
-    // verify says where the intact blocks can still be read.
+    // verify finds the damage and says where the intact blocks can still be read.
     let o = pathlog(&["verify", s(&log)]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stdout(&o).contains("--salvage"), "{}", stdout(&o));

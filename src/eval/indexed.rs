@@ -439,10 +439,10 @@ pub fn evaluate_indexed(
                 opts.normalise,
             ));
         }
-        // The index's sums stand for the log's entries, which are not decoded here: the
-        // log block's checksum is still checked, so a log damaged since the index was built
-        // fails as it does without the index (and `--salvage` reads its intact blocks).
-        reader.check_block(b)?;
+        // The index's sums stand for this block's entries, which are not read: a log block
+        // damaged after the index was built is not seen here (the sums were made from the
+        // intact block; checking its CRC would read the whole log and cost ~4× the indexed
+        // pass). Blocks whose entries are needed are read, and checked, by `block()`.
         match &iv.nodes {
             NodeColumn::U16(ks) => indexed_block(
                 reader,
