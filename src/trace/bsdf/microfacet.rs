@@ -2,7 +2,8 @@
 //!
 //! - D: anisotropic Beckmann or GGX (Trowbridge–Reitz) with roughness α_u (x), α_v (y);
 //! - G: separable Smith shadowing-masking G1(wo)·G1(wi); Beckmann G1 uses Mitsuba's rational
-//!   approximation of the exact erf-based form, GGX G1 is exact;
+//!   approximation of the exact erf-based form, GGX G1 is exact (the rough-coat tables of
+//!   `roughplastic` use the exact form for the incident direction, as Mitsuba's do);
 //! - sampling: GGX samples the visible normals (Heitz 2018, Mitsuba's `sample_visible=true`);
 //!   Beckmann samples the full NDF (pdf D(m)·cos θm), not Mitsuba's visible-normal
 //!   sampler — same estimator mean, only a different variance.
@@ -77,6 +78,26 @@ impl Microfacet {
         }
     }
 
+    /// Smith's G1 in its exact form: for Beckmann the erf-based one that [`Microfacet::g1`]
+    /// approximates (within 0.35 %), for GGX the same as [`Microfacet::g1`].
+    pub fn g1_exact(&self, v: Vec3, m: Vec3) -> f32 {
+        if self.distribution == Distribution::Ggx {
+            return self.g1(v, m);
+        }
+        if v.dot(m) * v.z <= 0.0 {
+            return 0.0;
+        }
+        let xy_alpha_2 = (self.alpha_u * v.x).powi(2) + (self.alpha_v * v.y).powi(2);
+        if xy_alpha_2 == 0.0 {
+            return 1.0;
+        }
+        // Λ(a) = (erf(a) − 1)/2 + e^(−a²)/(2a√π), a = 1/(α tan θ).
+        let a = (f64::from(v.z) * f64::from(v.z) / f64::from(xy_alpha_2)).sqrt();
+        let lambda =
+            0.5 * (erf(a) - 1.0) + (-a * a).exp() / (2.0 * a * std::f64::consts::PI.sqrt());
+        (1.0 / (1.0 + lambda)) as f32
+    }
+
     /// Separable shadowing-masking G1(wi)·G1(wo).
     pub fn g(&self, wi: Vec3, wo: Vec3, m: Vec3) -> f32 {
         self.g1(wi, m) * self.g1(wo, m)
@@ -137,7 +158,12 @@ impl Microfacet {
     /// with relative IOR `eta` beyond it: (reflected, transmitted) energy, without the
     /// radiance-mode 1/η² (Mitsuba's `eval_reflectance` / `eval_transmittance`). Quadrature
     /// over an `n`×`n` midpoint grid of the normal sampler's unit square:
-    /// ∫ f·|cos| dω = ∫ {F, 1 − F}·D·G·|wo·m| / cos θo dm for both lobes.
+    /// ∫ {F, 1 − F}·D·G1*(wo)·G1(out)·|wo·m| / cos θo dm for both lobes, where G1* is the
+    /// *exact* masking of `wo` ([`Microfacet::g1_exact`]): Mitsuba integrates over the exactly
+    /// sampled visible normals of `wo` with weight F·G1(out), so for Beckmann its tables use
+    /// the erf-based G1 of `wo` and the rational one of the outgoing direction (with the
+    /// rational G1 for both, a Beckmann α 0.6 diamond coat's diffuse base came out 0.15 %
+    /// brighter than Mitsuba's).
     pub fn dielectric_albedos(&self, mu: f32, eta: f32, n: usize) -> (f32, f32) {
         let mu = mu.clamp(1e-6, 1.0);
         let wo = Vec3::new((1.0 - mu * mu).max(0.0).sqrt(), 0.0, mu);
@@ -153,14 +179,28 @@ impl Microfacet {
                 let fr = super::fresnel_dielectric(wo_m, eta);
                 let common = self.d(m) * wo_m / (mu * pdf_m);
                 let wr = 2.0 * wo_m * m - wo;
-                r += (fr.r * common * self.g(wo, wr, m)) as f64;
+                // Masking of `wo` in its exact form, as Mitsuba's tables: it integrates
+                // over the visible normals of `wo`, sampled exactly, with weight F·G1(out).
+                let g_o = self.g1_exact(wo, m);
+                r += (fr.r * common * g_o * self.g1(wr, m)) as f64;
                 if fr.r < 1.0 {
                     let wt = m * (wo_m * fr.eta_ti + fr.cos_theta_t) - wo * fr.eta_ti;
-                    t += ((1.0 - fr.r) * common * self.g(wo, wt, m)) as f64;
+                    t += ((1.0 - fr.r) * common * g_o * self.g1(wt, m)) as f64;
                 }
             }
         }
         let k = 1.0 / (n * n) as f64;
         ((r * k) as f32, (t * k) as f32)
     }
+}
+
+/// The error function (Abramowitz & Stegun 7.1.26, |error| < 1.5·10⁻⁷).
+fn erf(x: f64) -> f64 {
+    let t = 1.0 / (1.0 + 0.327_591_1 * x.abs());
+    let poly = t
+        * (0.254_829_592
+            + t * (-0.284_496_736
+                + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
+    let y = 1.0 - poly * (-x * x).exp();
+    if x < 0.0 { -y } else { y }
 }

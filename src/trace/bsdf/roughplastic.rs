@@ -24,6 +24,9 @@
 //!
 //! The tables are integrated numerically when the BSDF is built (midpoint rule over the
 //! microfacet sampler's unit square, 32×32 per cosine), where Mitsuba uses Gauss–Legendre.
+//! As Mitsuba's, they take the masking of the incident direction in its exact form (for
+//! Beckmann the erf-based G1, not the rational approximation `eval` uses; see
+//! [`Microfacet::dielectric_albedos`]).
 //! One-sided (`wo.z <= 0`: nothing). The lobe is chosen with probability
 //! P_gloss = (1 − T)·w / ((1 − T)·w + T·(1 − w)), w as in `plastic`; the `pdf` is the mixture
 //! P_gloss·pdf_glossy + (1 − P_gloss)·cos θi/π and the weight eval/pdf.

@@ -1308,3 +1308,63 @@ fn every_doc_snippet_loads() {
 fn dir_up() -> Vec3 {
     dir(30.0, 20.0)
 }
+
+#[test]
+fn beckmann_exact_masking_matches_the_erf_form() {
+    // Λ(a) = (erf(a) − 1)/2 + e^(−a²)/(2a√π); at a = 1: Λ = 0.025127, G1 = 0.975490.
+    let m = Microfacet::new(Distribution::Beckmann, 1.0, 1.0);
+    let v = dir(45.0, 0.0); // tan θ = 1, so a = 1/(α tan θ) = 1
+    let g = m.g1_exact(v, Vec3::Z);
+    assert!((g - 0.975_490).abs() < 2e-6, "{g}");
+    // The rational approximation is within 0.35 % of it, not equal to it.
+    let ga = m.g1(v, Vec3::Z);
+    assert!(ga != g && ((ga - g) / g).abs() < 3.5e-3, "{ga} vs {g}");
+    // GGX's G1 is exact already.
+    let m = Microfacet::new(Distribution::Ggx, 0.7, 0.7);
+    assert_eq!(m.g1_exact(v, Vec3::Z), m.g1(v, Vec3::Z));
+}
+
+/// Mitsuba's rough-coat tables (`eval_reflectance` / `eval_transmittance`) integrate over the
+/// exactly sampled visible normals of `wo` with weight F·G1(out): the masking of `wo` is the
+/// exact one (erf-based for Beckmann), that of the outgoing direction the rational
+/// approximation. With the approximation for both, a Beckmann α 0.6 diamond roughplastic's
+/// diffuse base rendered 0.15 % brighter than Mitsuba 3.9.1's (9σ).
+#[test]
+fn rough_coat_tables_use_the_exact_masking_of_the_incident_direction() {
+    let m = Microfacet::new(Distribution::Beckmann, 0.6, 0.6);
+    for (mu, eta) in [(0.3f32, 2.419f32), (0.6, 1.0 / 1.49), (0.9, 1.49)] {
+        let wo = Vec3::new((1.0 - mu * mu).sqrt(), 0.0, mu);
+        // Reference: a fine midpoint grid over the microfacet normal's hemisphere.
+        let (nt, np) = (1500usize, 600usize);
+        let (mut r, mut t) = (0.0f64, 0.0f64);
+        for i in 0..nt {
+            let th = (i as f64 + 0.5) / nt as f64 * PI / 2.0;
+            for j in 0..np {
+                let ph = (j as f64 + 0.5) / np as f64 * 2.0 * PI;
+                let h = Vec3::new(
+                    (th.sin() * ph.cos()) as f32,
+                    (th.sin() * ph.sin()) as f32,
+                    th.cos() as f32,
+                );
+                let wo_h = wo.dot(h);
+                if wo_h <= 0.0 {
+                    continue;
+                }
+                let dw = th.sin() * (PI / 2.0 / nt as f64) * (2.0 * PI / np as f64);
+                let fr = fresnel_dielectric(wo_h, eta);
+                let base = m.d(h) as f64 * m.g1_exact(wo, h) as f64 * wo_h as f64 / mu as f64 * dw;
+                let wr = 2.0 * wo_h * h - wo;
+                r += fr.r as f64 * m.g1(wr, h) as f64 * base;
+                if fr.r < 1.0 {
+                    let wt = h * (wo_h * fr.eta_ti + fr.cos_theta_t) - wo * fr.eta_ti;
+                    t += (1.0 - fr.r) as f64 * m.g1(wt, h) as f64 * base;
+                }
+            }
+        }
+        let (tr, tt) = m.dielectric_albedos(mu, eta, 128);
+        assert!(
+            ((tr as f64 - r) / r).abs() < 5e-4 && ((tt as f64 - t) / t).abs() < 5e-4,
+            "μ {mu} η {eta}: table ({tr}, {tt}), reference ({r}, {t})"
+        );
+    }
+}
