@@ -50,7 +50,9 @@ pub struct CompileOptions {
     /// Limit for a DFA holding several expressions' patterns; over it the group is split.
     /// Default: 8 MiB.
     pub group_size_limit: usize,
-    /// Limit for a DFA holding one pattern; over it compilation fails. Default: 256 MiB.
+    /// Limit for a DFA holding one pattern; over it compilation fails. Default: 64 MiB
+    /// (about a million states over 17 byte classes; reaching it takes ~2 s, 256 MiB took
+    /// ~8 s to refuse `C.*<RD'floor'>.{20}L`).
     pub single_size_limit: usize,
     /// Limit on the Thompson NFA built from one group (huge repetitions). Default: 64 MiB.
     pub nfa_size_limit: usize,
@@ -69,7 +71,7 @@ impl Default for CompileOptions {
     fn default() -> Self {
         CompileOptions {
             group_size_limit: 8 << 20,
-            single_size_limit: 256 << 20,
+            single_size_limit: 64 << 20,
             nfa_size_limit: 64 << 20,
             determinize_work_limit: 1 << 22,
             lint: true,
