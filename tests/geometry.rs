@@ -226,19 +226,56 @@ fn sphere_hits_from_outside_and_inside() {
 }
 
 #[test]
-fn sphere_with_non_uniform_scale_is_an_error() {
+fn sphere_with_non_uniform_scale_is_mitsubas_sphere_of_the_x_axis_radius() {
+    // Mitsuba's sphere: radius |to_world · x̂| about to_world · 0, whatever the other axes
+    // (it warns; the loader does too). pathlog used to refuse such a sphere.
     let kind = ShapeKind::Sphere {
         center: Vec3::ZERO,
         radius: 1.0,
     };
-    let e = Geometry::build(&scene(vec![shape(
+    let g = build(vec![shape(
         kind,
-        Mat4::from_scale(Vec3::new(1.0, 2.0, 1.0)),
+        Mat4::from_scale(Vec3::new(2.0, 1.0, 0.5)),
         false,
-    )]))
-    .unwrap_err();
-    assert_eq!((e.line, e.column), (12, 5));
-    assert!(e.message.contains("non-uniform"), "{}", e.message);
+    )]);
+    // Along z (scaled by 0.5) and y (by 1) the surface is still at distance 2.
+    let h = hit(&g, Vec3::new(0.0, 0.0, 5.0), -Vec3::Z);
+    assert!(close(h.t, 3.0, 1e-5), "{}", h.t);
+    assert_vec(h.ng, Vec3::Z, 1e-5);
+    let h = hit(&g, Vec3::new(0.0, 5.0, 0.0), -Vec3::Y);
+    assert!(close(h.t, 3.0, 1e-5), "{}", h.t);
+    assert!(close(g.shape_area(0), 16.0 * PI, 1e-5));
+    let s = g.sample_shape(0, Vec3::new(0.0, 0.3, 0.7));
+    assert!(close(s.p.length(), 2.0, 1e-5), "{}", s.p);
+}
+
+#[test]
+fn mirrored_sphere_faces_inwards_as_mitsubas() {
+    // Mitsuba flips a sphere's normals when its to_world mirrors (negative determinant): an
+    // emitting sphere under scale(-1, 1, 1) is black from outside. pathlog kept them outward.
+    let kind = ShapeKind::Sphere {
+        center: Vec3::new(0.0, 0.0, 1.0),
+        radius: 0.5,
+    };
+    let mirror = Mat4::from_scale(Vec3::new(-1.0, 1.0, 1.0));
+    for (to_world, flip, inward) in [
+        (mirror, false, true),
+        (mirror, true, false),
+        (Mat4::from_scale(Vec3::new(-1.0, -1.0, 1.0)), false, false),
+        (Mat4::from_scale(Vec3::new(2.0, 2.0, -2.0)), false, true),
+    ] {
+        let g = build(vec![shape(kind.clone(), to_world, flip)]);
+        let c = to_world.transform_point3(Vec3::new(0.0, 0.0, 1.0));
+        let h = hit(&g, c + Vec3::new(0.0, 0.0, 5.0), -Vec3::Z);
+        let out = Vec3::Z;
+        let want = if inward { -out } else { out };
+        assert_vec(h.ng, want, 1e-5);
+        assert_vec(h.ns, want, 1e-5);
+        // Light sampling sees the same side.
+        let s = g.sample_shape(0, Vec3::new(0.0, 0.2, 0.6));
+        let radial = (s.p - c).normalize();
+        assert_vec(s.n, if inward { -radial } else { radial }, 1e-4);
+    }
 }
 
 #[test]

@@ -1045,3 +1045,100 @@ fn messages_name_the_true_place_and_limit() {
     assert!(e.message.contains("nested more than 32 deep"), "{e}");
     assert!(!e.message.contains("recursive"), "{e}");
 }
+
+// ---------------------------------------------------------------------------------------
+// Emitters and spheres as Mitsuba 3.9.1 reads them (hunt2)
+
+#[test]
+fn emitter_spectrum_is_d65_times_the_value_and_rgb_or_float_is_grey() {
+    // Mitsuba's RGB variants take an emitter's constant <spectrum> as an illuminant: v times
+    // the D65 spectrum's sRGB colour (1.20479, 0.948291, 0.908916), not grey v (a 17 % redder
+    // deficit in pathlog before). A bsdf's spectrum stays grey.
+    let s = load_str(
+        "d65",
+        r#"<scene version="3.0.0"><sensor type="perspective"/>
+            <emitter type="point"><spectrum name="intensity" value="4"/></emitter>
+            <emitter type="constant"><spectrum name="radiance" value="0.5"/></emitter>
+            <emitter type="point"><rgb name="intensity" value="4"/></emitter>
+            <emitter type="point"><float name="intensity" value="4"/></emitter>
+            <shape type="sphere" id="lamp"><emitter type="area"><spectrum name="radiance" value="2"/></emitter></shape>
+            <shape type="sphere" id="grey"><bsdf type="diffuse"><spectrum name="reflectance" value="0.5"/></bsdf></shape>
+        </scene>"#,
+    )
+    .unwrap();
+    let d65 = Vec3::new(1.204_793_9, 0.948_291, 0.908_916_06);
+    match s.emitters[0].kind {
+        EmitterKind::Point { intensity, .. } => assert_close(intensity, 4.0 * d65),
+        ref k => panic!("{k:?}"),
+    }
+    match s.emitters[1].kind {
+        EmitterKind::Constant { radiance } => assert_close(radiance, 0.5 * d65),
+        ref k => panic!("{k:?}"),
+    }
+    for e in &s.emitters[2..4] {
+        match e.kind {
+            EmitterKind::Point { intensity, .. } => assert_eq!(intensity, Vec3::splat(4.0)),
+            ref k => panic!("{k:?}"),
+        }
+    }
+    match shape(&s, "lamp").emitter.as_ref().unwrap().kind {
+        EmitterKind::Area { radiance } => assert_close(radiance, 2.0 * d65),
+        ref k => panic!("{k:?}"),
+    }
+    assert_eq!(
+        s.bsdfs[shape(&s, "grey").bsdf.unwrap()].kind,
+        BsdfKind::Diffuse {
+            reflectance: Vec3::splat(0.5)
+        }
+    );
+}
+
+#[test]
+fn a_second_constant_emitter_is_an_error_as_in_mitsuba() {
+    // Mitsuba 3.9.1: "[Scene] Only one environment emitter can be specified per scene."
+    // pathlog used to add the two radiances silently.
+    let e = load_str(
+        "two-constants",
+        "<scene version=\"3.0.0\"><sensor type=\"perspective\"/>\n\
+         <emitter type=\"constant\"/>\n\
+         <emitter type=\"point\"/>\n\
+         <emitter type=\"constant\"><rgb name=\"radiance\" value=\"2\"/></emitter>\n\
+         </scene>",
+    )
+    .unwrap_err();
+    check_err(
+        &e,
+        "scene.xml",
+        4,
+        &[
+            "second constant emitter",
+            "scene.xml:2",
+            "only one environment emitter",
+        ],
+    );
+}
+
+#[test]
+fn sphere_with_non_uniform_scale_loads_with_a_warning() {
+    // Mitsuba warns ("'to_world' transform shouldn't contain non-uniform scaling!") and
+    // renders the sphere of radius |to_world · x̂|; pathlog used to refuse the scene.
+    let s = load_str(
+        "nonuniform-sphere",
+        "<scene version=\"3.0.0\"><sensor type=\"perspective\"/>\n\
+         <shape type=\"sphere\" id=\"s\">\n\
+         <transform name=\"to_world\"><scale x=\"2\" y=\"1\" z=\"0.5\"/></transform></shape>\n\
+         <shape type=\"sphere\" id=\"u\">\n\
+         <transform name=\"to_world\"><scale x=\"-2\" y=\"2\" z=\"2\"/></transform></shape>\n\
+         </scene>",
+    )
+    .unwrap();
+    let w: Vec<_> = s
+        .warnings
+        .iter()
+        .filter(|w| w.contains("scales non-uniformly"))
+        .collect();
+    assert_eq!(w.len(), 1, "{:?}", s.warnings);
+    assert!(w[0].contains("scene.xml:2:"), "{w:?}");
+    assert!(w[0].contains("non-uniformly"), "{w:?}");
+    assert!(matches!(shape(&s, "s").kind, ShapeKind::Sphere { .. }));
+}

@@ -18,9 +18,10 @@
 //! its vertex normals); elsewhere `ng`. OBJ and PLY meshes without normals get smooth
 //! angle-weighted vertex normals computed from the world-space triangles, as Mitsuba's
 //! loaders do, unless `face_normals` is set. [`ShapeSample::n`] is the shading normal at the
-//! sampled point. Neither normal is flipped towards the ray. For built-in shapes a mirroring
-//! `to_world` (negative determinant) does not turn the normal inwards (Mitsuba transforms
-//! their normals with the inverse transpose).
+//! sampled point. Neither normal is flipped towards the ray. For rectangles, disks and the
+//! cube a mirroring `to_world` (negative determinant) does not turn the normal inwards
+//! (Mitsuba transforms their normals with the inverse transpose); a sphere's it does, as
+//! Mitsuba's sphere flips its normals when `to_world` mirrors.
 //!
 //! Tangent: [`Hit::dpdu`] is ∂p/∂u of the shape's parameterisation, which orients the
 //! shading frame of anisotropic BSDFs ([`crate::trace::bsdf::Frame::from_normal_tangent`]):
@@ -38,8 +39,9 @@
 //! Triangles use the watertight test of Woop et al. (2013): rays through shared edges and
 //! vertices never slip between triangles. Spheres and disks are intersected analytically.
 //!
-//! Errors: meshes that cannot be read or are invalid (see [`crate::trace::mesh`]), and a
-//! sphere whose `to_world` scales non-uniformly, are [`SceneError`]s at the shape's element.
+//! Errors: meshes that cannot be read or are invalid (see [`crate::trace::mesh`]) are
+//! [`SceneError`]s at the shape's element. A sphere whose `to_world` scales non-uniformly is
+//! Mitsuba's: the sphere of radius |to_world · x̂| about to_world · 0 (the loader warns).
 //!
 //! Sampling: [`Geometry::sample_shape`] is uniform by area over the whole shape; its pdf is
 //! per unit area (1 / area), not per solid angle.
@@ -110,8 +112,11 @@ enum ShapeGeom {
     Sphere {
         center: Vec3,
         radius: f32,
-        /// World → object-space rotation for uv (to_world's rotation, transposed).
+        /// World → object-space directions for uv (to_world's rotation, transposed; the
+        /// inverse of its linear part times the radius if it scales non-uniformly).
         to_local: Mat3,
+        /// Object → world directions for ∂p/∂u (to_world's linear part over the radius).
+        to_world_dir: Mat3,
         sign: f32,
     },
     Disk {
@@ -239,20 +244,26 @@ impl Geometry {
                         * Mat4::from_scale(Vec3::splat(*radius));
                     let f3 = Mat3::from_mat4(full);
                     let (lx, ly, lz) = (f3.x_axis.length(), f3.y_axis.length(), f3.z_axis.length());
+                    // Mitsuba's sphere: radius |to_world · x̂|, centre to_world · 0, whatever
+                    // the other axes (a non-uniform scale, which the loader warns about, gives
+                    // this sphere, not an ellipsoid).
                     let r = lx;
                     let tol = 1e-3 * lx.max(ly).max(lz);
-                    if (lx - ly).abs() > tol || (lx - lz).abs() > tol {
-                        return Err(shape_err(
-                            shape,
-                            "sphere: to_world has a non-uniform scale, which spheres do not support"
-                                .into(),
-                        ));
-                    }
+                    let uniform = (lx - ly).abs() <= tol && (lx - lz).abs() <= tol;
                     let c = full.transform_point3(Vec3::ZERO);
-                    let to_local = if r > 0.0 {
-                        (f3 * (1.0 / r)).transpose()
+                    // A mirroring `to_world` (negative determinant) turns the sphere inside
+                    // out, as Mitsuba's: its normals, and so its lit and emitting side, point
+                    // inwards (`flip_normals` turns them back out).
+                    let sign = if f3.determinant() < 0.0 { -sign } else { sign };
+                    let (to_local, to_world_dir) = if r > 0.0 && uniform {
+                        let rot = f3 * (1.0 / r);
+                        (rot.transpose(), rot)
+                    } else if r > 0.0 && f3.determinant() != 0.0 {
+                        // Object-space directions through the full inverse, as Mitsuba's
+                        // `to_object` (only uv and the tangent depend on it).
+                        (f3.inverse() * r, f3 * (1.0 / r))
                     } else {
-                        Mat3::IDENTITY
+                        (Mat3::IDENTITY, Mat3::IDENTITY)
                     };
                     let area = 4.0 * std::f32::consts::PI * r * r;
                     g.shapes.push(ShapeInfo {
@@ -260,6 +271,7 @@ impl Geometry {
                             center: c,
                             radius: r,
                             to_local,
+                            to_world_dir,
                             sign,
                         },
                         area,
@@ -539,6 +551,7 @@ impl Geometry {
                         center,
                         radius,
                         to_local,
+                        to_world_dir,
                         sign,
                     } => {
                         let dir = (o + d * t - *center).normalize_or(-d);
@@ -554,7 +567,7 @@ impl Geometry {
                             l.z.clamp(-1.0, 1.0).acos() / std::f32::consts::PI,
                         );
                         // ∂p/∂φ ∝ (-y, x, 0) in the object frame (Mitsuba's sphere).
-                        let dpdu = to_local.transpose() * Vec3::new(-l.y, l.x, 0.0);
+                        let dpdu = *to_world_dir * Vec3::new(-l.y, l.x, 0.0);
                         (*center + dir * *radius, dir * *sign, uv, dpdu)
                     }
                     ShapeGeom::Disk { center, ax, ay, n } => {

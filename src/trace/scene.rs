@@ -490,6 +490,10 @@ impl FileCx<'_, '_> {
     }
 }
 
+/// The sRGB colour of Mitsuba 3's D65 illuminant spectrum at unit scale, as its RGB variants
+/// (`scalar_rgb`, `llvm_ad_rgb`; mitsuba 3.9.1) give an emitter's `<spectrum value="1"/>`.
+pub const D65_SRGB: Vec3 = Vec3::new(1.204_793_9, 0.948_291, 0.908_916_06);
+
 fn err(loc: &SrcLoc, msg: impl Into<String>) -> SceneError {
     SceneError::at(loc, msg)
 }
@@ -778,6 +782,23 @@ impl Loader {
                     return Err(err(
                         &loc,
                         "an area emitter must be nested in the <shape> it emits from",
+                    ));
+                }
+                if let EmitterKind::Constant { .. } = e.kind
+                    && let Some(first) = self
+                        .emitters
+                        .iter()
+                        .find(|f| matches!(f.kind, EmitterKind::Constant { .. }))
+                {
+                    return Err(err(
+                        &loc,
+                        format!(
+                            "a second constant emitter (the first is at {}:{}): only one \
+                             environment emitter per scene, as in Mitsuba 3, which refuses the \
+                             scene (give the sum of their radiances to one)",
+                            first.at.file.display(),
+                            first.at.line
+                        ),
                     ));
                 }
                 let index = self.emitters.len();
@@ -1718,6 +1739,22 @@ impl Loader {
             }
         };
         let to_world = p.transform("to_world")?;
+        if let ShapeKind::Sphere { .. } = kind {
+            let m = glam::Mat3::from_mat4(to_world);
+            let (lx, ly, lz) = (m.x_axis.length(), m.y_axis.length(), m.z_axis.length());
+            let tol = 1e-3 * lx.max(ly).max(lz);
+            if (lx - ly).abs() > tol || (lx - lz).abs() > tol {
+                let at = p.at.clone();
+                self.warn(
+                    &at,
+                    format!(
+                        "sphere: to_world scales non-uniformly (axes {lx}, {ly}, {lz}); as in \
+                         Mitsuba 3 (which warns too) the shape is the sphere of radius \
+                         |to_world · x̂| = {lx} (times radius) about its centre, not an ellipsoid"
+                    ),
+                );
+            }
+        }
         let flip_normals = p.bool("flip_normals", false)?;
         let mut bsdf = None;
         let mut bsdf_ref = None;
@@ -1790,10 +1827,10 @@ impl Loader {
         })?;
         let kind = match p.ty.as_str() {
             "area" => EmitterKind::Area {
-                radiance: p.color("radiance", Vec3::ONE)?,
+                radiance: p.emission("radiance")?,
             },
             "constant" => EmitterKind::Constant {
-                radiance: p.color("radiance", Vec3::ONE)?,
+                radiance: p.emission("radiance")?,
             },
             _ => {
                 let position = if p.has("position") {
@@ -1809,7 +1846,7 @@ impl Loader {
                 };
                 EmitterKind::Point {
                     position,
-                    intensity: p.color("intensity", Vec3::ONE)?,
+                    intensity: p.emission("intensity")?,
                 }
             }
         };
@@ -1982,6 +2019,19 @@ impl Plugin<'_, '_> {
                 ref other => Err(wrong_type(p, "rgb, spectrum or float", other)),
             },
         }
+    }
+
+    /// An emitter's `radiance` or `intensity` ([`Self::color`]), except that a constant
+    /// `spectrum` is an illuminant: Mitsuba 3's RGB variants turn `<spectrum value="v"/>` on an
+    /// emitter into v times the D65 spectrum's sRGB colour, [`D65_SRGB`] (not grey v, as
+    /// `rgb`, `float` and the bsdfs' spectra).
+    fn emission(&mut self, name: &str) -> Result<Vec3, SceneError> {
+        let spectrum = self
+            .props
+            .iter()
+            .any(|p| p.name == name && matches!(p.value, PropValue::Spectrum(_)));
+        let v = self.color(name, Vec3::ONE)?;
+        Ok(if spectrum { v * D65_SRGB } else { v })
     }
 
     /// A reflectance or transmittance ([`Self::color`]): an `rgb` value must lie in [0, 1],
