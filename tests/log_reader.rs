@@ -775,14 +775,7 @@ fn flip_every_byte(spec: &Spec) {
                             "{ctx}: {problem}"
                         );
                         assert!(r.block(k).is_err());
-                        // The check without decoding (an indexed eval's) finds the same.
-                        assert_eq!(
-                            r.check_block(k).err(),
-                            r.block(k).err(),
-                            "{ctx}: check_block"
-                        );
                         for j in (0..r.blocks().len()).filter(|&j| j != k) {
-                            assert!(r.check_block(j).is_ok(), "{ctx}: block {j}");
                             assert!(same_pixels(
                                 &r.block(j).unwrap().to_pixels(),
                                 &orig_pixels[&r.blocks()[j].offset]

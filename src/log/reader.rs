@@ -1189,46 +1189,6 @@ impl LogReader {
         Ok(v)
     }
 
-    /// Checks block `i`'s header and payload CRC without decoding it, with the errors
-    /// [`LogReader::block`] gives for them: a pass that reads the block from elsewhere (a
-    /// path-space index) still finds a damaged log.
-    pub fn check_block(&self, i: usize) -> Result<(), LogError> {
-        let Some(e) = self.blocks.get(i) else {
-            return Err(self.located(LogError::usage(format!(
-                "block {i} does not exist (the log has {})",
-                self.blocks.len()
-            ))));
-        };
-        let bytes = &self.map[e.offset as usize..(e.offset + e.len) as usize];
-        let header = BlockHeader::from_bytes(bytes, e.offset).map_err(|err| self.located(err))?;
-        let err =
-            |kind: LogErrorKind| self.located(LogError::new(kind, e.offset).in_block(header.index));
-        if header != self.block_headers[i] {
-            return Err(self.located(
-                LogError::inconsistent("block header changed since the log was opened", e.offset)
-                    .in_block(header.index),
-            ));
-        }
-        let available = (bytes.len() as u64).saturating_sub(BLOCK_HEADER_LEN as u64);
-        let Some(payload) = usize::try_from(header.stored_len)
-            .ok()
-            .and_then(|n| bytes.get(BLOCK_HEADER_LEN..BLOCK_HEADER_LEN.checked_add(n)?))
-        else {
-            return Err(err(LogErrorKind::Truncated {
-                needed: header.stored_len,
-                available,
-            }));
-        };
-        let computed = crc32(payload);
-        if computed != header.payload_crc {
-            return Err(err(LogErrorKind::BadCrc {
-                stored: header.payload_crc,
-                computed,
-            }));
-        }
-        Ok(())
-    }
-
     /// The range of positions in [`LogReader::blocks`] whose pixel ranges meet `pixels`.
     pub fn blocks_for_pixels(&self, pixels: Range<u32>) -> Range<usize> {
         if pixels.is_empty() {

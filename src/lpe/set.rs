@@ -1612,7 +1612,7 @@ mod limit_tests {
         a
     }
 
-    fn spec(text: &str) -> LpeSpec {
+    pub(super) fn spec(text: &str) -> LpeSpec {
         LpeSpec {
             name: text.into(),
             expr: parse(text, crate::lpe::Dialect::VRay).unwrap().expr,
@@ -1699,9 +1699,9 @@ mod limit_tests {
 
 #[cfg(test)]
 mod grouping_tests {
+    use super::limit_tests::spec;
     use super::*;
     use crate::event::EventString;
-    use crate::lpe::parse::parse;
 
     /// A mix like the random sets that made compile time superlinear: labels, counts, sets,
     /// `.*` and the boolean operations (`tools/random_lpes.py` writes such files).
@@ -1763,14 +1763,6 @@ mod grouping_tests {
             .map(|p| EventString::parse(&p, &mut a).unwrap())
             .collect();
         (a, paths)
-    }
-
-    fn spec(text: &str) -> LpeSpec {
-        LpeSpec {
-            name: text.into(),
-            expr: parse(text, crate::lpe::Dialect::VRay).unwrap().expr,
-            lights: None,
-        }
     }
 
     /// All expressions in one set give every expression's answer alone, on every path of
