@@ -441,8 +441,8 @@ pub fn evaluate_indexed(
         }
         // The index's sums stand for this block's entries, which are not read: a log block
         // damaged after the index was built is not seen here (the sums were made from the
-        // intact block; checking its CRC would read the whole log and cost ~4× the indexed
-        // pass). Blocks whose entries are needed are read, and checked, by `block()`.
+        // intact block; checking its CRC would read the whole log, which this pass exists
+        // to avoid). Blocks whose entries are needed are read, and checked, by `block()`.
         match &iv.nodes {
             NodeColumn::U16(ks) => indexed_block(
                 reader,
